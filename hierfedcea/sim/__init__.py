@@ -1,0 +1,1 @@
+"""The physics-based CEA fleet simulator (work in progress)."""
