@@ -1,0 +1,520 @@
+"""Run configuration: frozen, validated dataclasses and the one Hydra <-> Flower converter.
+
+The same configuration travels three ways:
+
+* **Hydra** composes it from ``conf/`` (structured configs registered by
+  :func:`register_hydra_configs`), then :func:`from_hydra` builds a :class:`RunConfig`;
+* **Flower** carries it as a flat ``run_config`` (``{"key": bool | int | float | str}``):
+  :func:`to_run_config` and :func:`from_run_config` are the only converters, and the
+  ``[tool.flwr.app.config]`` table of ``pyproject.toml`` is exactly
+  ``to_run_config(RunConfig())`` (a test checks it);
+* **the code** reads the typed dataclasses.
+
+Flat keys are the dataclass path in kebab case (``training.local-steps``), except the five
+top-level keys the Flower app exposes: ``num-server-rounds``, ``num-facilities``, ``seed``,
+``strategy`` and ``output-dir``; the strategy's own parameters live under ``aggregation.``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, TypeVar, Union
+
+from hierfedcea.errors import ConfigError
+from hierfedcea.privacy.config import PrivacyConfig
+
+__all__ = [
+    "FEDERATED_STRATEGIES",
+    "NON_FEDERATED_METHODS",
+    "AttackConfig",
+    "EngineConfig",
+    "EvalConfig",
+    "FleetConfig",
+    "RunConfig",
+    "StrategyConfig",
+    "TrainingConfig",
+    "from_hydra",
+    "from_run_config",
+    "register_hydra_configs",
+    "to_run_config",
+    "with_overrides",
+]
+
+#: Strategies that run through Flower's simulation engine.
+FEDERATED_STRATEGIES: tuple[str, ...] = (
+    "hierfedcea",
+    "fedavg",
+    "fedprox",
+    "scaffold",
+    "perfedavg",
+    "fedper",
+    "local",
+    "krum",
+    "fedmedian",
+    "fedtrimmedavg",
+)
+#: Baselines that are not federated (pooled data); run in-process.
+NON_FEDERATED_METHODS: tuple[str, ...] = ("centralized", "current-tl")
+
+_HETEROGENEITY = ("iid", "low", "med", "high", "full")
+_TIER_MAPS = ("paper", "flat", "fedper")
+_ATTACKS = ("none", "sign-flip", "scale", "noise")
+
+
+def _require(ok: bool, message: str) -> None:
+    if not ok:
+        raise ConfigError(message)
+
+
+@dataclass(frozen=True)
+class FleetConfig:
+    """The simulated fleet and each facility's local dataset.
+
+    Parameters
+    ----------
+    num_facilities : int
+        Facilities in the fleet (one Flower SuperNode each).
+    heterogeneity : str
+        ``iid``, ``low``, ``med``, ``high`` or ``full`` (paper Fig. 2).
+    data_days : float
+        Length of each facility's local data window, days (paper: 10).
+    val_fraction : float
+        Time-ordered share of the window held out for validation.
+    """
+
+    num_facilities: int = 30
+    heterogeneity: str = "full"
+    data_days: float = 10.0
+    val_fraction: float = 0.2
+
+    def __post_init__(self) -> None:
+        _require(
+            isinstance(self.num_facilities, int) and self.num_facilities >= 1,
+            f"num_facilities must be a positive int. Found {self.num_facilities!r}",
+        )
+        _require(
+            self.heterogeneity in _HETEROGENEITY,
+            f"heterogeneity must be one of {_HETEROGENEITY}. Found {self.heterogeneity!r}",
+        )
+        _require(self.data_days > 0, f"data_days must be > 0. Found {self.data_days!r}")
+        _require(
+            0.0 <= self.val_fraction < 1.0,
+            f"val_fraction must be in [0, 1). Found {self.val_fraction!r}",
+        )
+
+
+@dataclass(frozen=True)
+class TrainingConfig:
+    """Local training at each facility (paper section VII-B).
+
+    Parameters
+    ----------
+    local_steps : int
+        E, minibatch steps per round (Algorithm 1 loops E minibatch steps).
+    batch_size : int
+        B, expected minibatch size (Poisson sampling under DP-SGD).
+    lr : float
+        eta, SGD learning rate.
+    prox_mu : float
+        mu, weight of the proximal term mu/2 ||theta - theta^(t)||^2 (FedProx; HierFedCEA).
+    """
+
+    local_steps: int = 5
+    batch_size: int = 64
+    lr: float = 0.01
+    prox_mu: float = 0.01
+
+    def __post_init__(self) -> None:
+        _require(self.local_steps >= 1, f"local_steps must be >= 1. Found {self.local_steps!r}")
+        _require(self.batch_size >= 1, f"batch_size must be >= 1. Found {self.batch_size!r}")
+        _require(self.lr > 0, f"lr must be > 0. Found {self.lr!r}")
+        _require(self.prox_mu >= 0, f"prox_mu must be >= 0. Found {self.prox_mu!r}")
+
+
+@dataclass(frozen=True)
+class StrategyConfig:
+    """Which strategy aggregates, and its parameters.
+
+    Parameters
+    ----------
+    name : str
+        One of :data:`FEDERATED_STRATEGIES` or :data:`NON_FEDERATED_METHODS`.
+    tau : float
+        Cluster-refinement gain threshold, in [0, 1] (paper: 0.15).
+    min_cluster_size : int
+        A facility moves only into a cluster with at least this many members (paper: 3).
+    refine_every : int
+        Refinement cadence in rounds (paper: 10).
+    t_warm : int
+        No refinement before this round (paper: 20).
+    t_warm_steps : int
+        A facility first seen mid-run contributes after this many local steps.
+    trust : bool
+        Trust-weight tier 1 by max(0, cos(update, g_ref)) (False: plain n_k weights).
+    refine : bool
+        Refine clusters by gradient similarity (False: crop-family clusters only).
+    tier_map : str
+        ``paper`` (18/17/1), ``flat`` (everything global) or ``fedper`` (output layer local).
+    trim_beta : float
+        Fraction trimmed at each end by ``fedtrimmedavg``.
+    krum_byzantine : int
+        Number of Byzantine facilities Krum tolerates.
+    """
+
+    name: str = "hierfedcea"
+    tau: float = 0.15
+    min_cluster_size: int = 3
+    refine_every: int = 10
+    t_warm: int = 20
+    t_warm_steps: int = 20
+    trust: bool = True
+    refine: bool = True
+    tier_map: str = "paper"
+    trim_beta: float = 0.2
+    krum_byzantine: int = 3
+
+    def __post_init__(self) -> None:
+        known = FEDERATED_STRATEGIES + NON_FEDERATED_METHODS
+        _require(self.name in known, f"strategy must be one of {known}. Found {self.name!r}")
+        _require(0.0 <= self.tau <= 1.0, f"tau must be in [0, 1]. Found {self.tau!r}")
+        _require(
+            self.min_cluster_size >= 1,
+            f"min_cluster_size must be >= 1. Found {self.min_cluster_size!r}",
+        )
+        _require(self.refine_every >= 1, f"refine_every must be >= 1. Found {self.refine_every!r}")
+        _require(self.t_warm >= 0, f"t_warm must be >= 0. Found {self.t_warm!r}")
+        _require(self.t_warm_steps >= 0, f"t_warm_steps must be >= 0. Found {self.t_warm_steps!r}")
+        _require(
+            self.tier_map in _TIER_MAPS,
+            f"tier_map must be one of {_TIER_MAPS}. Found {self.tier_map!r}",
+        )
+        _require(
+            0.0 <= self.trim_beta < 0.5, f"trim_beta must be in [0, 0.5). Found {self.trim_beta!r}"
+        )
+        _require(
+            self.krum_byzantine >= 0, f"krum_byzantine must be >= 0. Found {self.krum_byzantine!r}"
+        )
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Closed-loop evaluation of the deployed controllers.
+
+    Parameters
+    ----------
+    round_hours : float
+        Simulated hours of the short closed-loop evaluation each facility runs every round.
+    round_start_day : float
+        Day (from the facility's season start) at which the per-round evaluation begins.
+    final_days : float
+        Simulated days of the final evaluation (paper: 180).
+    final_start_day : float
+        Day at which the final evaluation begins.
+    """
+
+    round_hours: float = 6.0
+    round_start_day: float = 10.0
+    final_days: float = 180.0
+    final_start_day: float = 10.0
+
+    def __post_init__(self) -> None:
+        _require(self.round_hours >= 0, f"round_hours must be >= 0. Found {self.round_hours!r}")
+        _require(self.final_days >= 0, f"final_days must be >= 0. Found {self.final_days!r}")
+        _require(
+            self.round_start_day >= 0 and self.final_start_day >= 0,
+            f"start days must be >= 0. Found {self.round_start_day!r}, {self.final_start_day!r}",
+        )
+
+
+@dataclass(frozen=True)
+class AttackConfig:
+    """Byzantine facilities (robustness experiments).
+
+    Parameters
+    ----------
+    kind : str
+        ``none``, ``sign-flip``, ``scale`` or ``noise``.
+    fraction : float
+        Share of facilities that attack, in [0, 1).
+    scale : float
+        Factor of the ``scale`` attack, or std of the ``noise`` attack (in update units).
+    """
+
+    kind: str = "none"
+    fraction: float = 0.0
+    scale: float = 10.0
+
+    def __post_init__(self) -> None:
+        _require(
+            self.kind in _ATTACKS, f"attack kind must be one of {_ATTACKS}. Found {self.kind!r}"
+        )
+        _require(
+            0.0 <= self.fraction < 1.0,
+            f"attack fraction must be in [0, 1). Found {self.fraction!r}",
+        )
+        _require(self.scale > 0, f"attack scale must be > 0. Found {self.scale!r}")
+
+
+@dataclass(frozen=True)
+class EngineConfig:
+    """Flower engine knobs (DESIGN section 9).
+
+    Parameters
+    ----------
+    pull_interval : float
+        Seconds between the ServerApp's polls for replies (Flower default 0.1).
+    round_timeout : float
+        Seconds to wait for a round's replies before going on without the missing ones.
+    checkpoint_every : int
+        Save the strategies' state every this many rounds (0: only at the end).
+    """
+
+    pull_interval: float = 0.01
+    round_timeout: float = 600.0
+    checkpoint_every: int = 10
+
+    def __post_init__(self) -> None:
+        _require(self.pull_interval > 0, f"pull_interval must be > 0. Found {self.pull_interval!r}")
+        _require(self.round_timeout > 0, f"round_timeout must be > 0. Found {self.round_timeout!r}")
+        _require(
+            self.checkpoint_every >= 0,
+            f"checkpoint_every must be >= 0. Found {self.checkpoint_every!r}",
+        )
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """One run: a strategy on a fleet for a number of rounds.
+
+    Parameters
+    ----------
+    num_server_rounds : int
+        Federated rounds T.
+    seed : int
+        Root seed: fleet, data, model initialisation and noise all derive from it.
+    output_dir : str
+        Directory for per-round and final JSON; empty: ``outputs/<strategy>-seed<seed>``.
+    jobs : str
+        JSON list of override mappings; each runs as its own job, multiplexed in one Flower
+        run (empty: the run is one job).
+    """
+
+    num_server_rounds: int = 100
+    seed: int = 0
+    output_dir: str = ""
+    jobs: str = ""
+    fleet: FleetConfig = field(default_factory=FleetConfig)
+    training: TrainingConfig = field(default_factory=TrainingConfig)
+    strategy: StrategyConfig = field(default_factory=StrategyConfig)
+    privacy: PrivacyConfig = field(default_factory=PrivacyConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    attack: AttackConfig = field(default_factory=AttackConfig)
+    engine: EngineConfig = field(default_factory=EngineConfig)
+
+    def __post_init__(self) -> None:
+        _require(
+            self.num_server_rounds >= 1,
+            f"num_server_rounds must be >= 1. Found {self.num_server_rounds!r}",
+        )
+        _require(
+            isinstance(self.seed, int) and self.seed >= 0,
+            f"seed must be an int >= 0. Found {self.seed!r}",
+        )
+        if self.jobs:
+            job_overrides(self.jobs)  # validates the JSON
+
+    def job_list(self) -> list[RunConfig]:
+        """The jobs of this run: one per entry of :attr:`jobs`, or ``[self]``."""
+        if not self.jobs:
+            return [self]
+        return [
+            with_overrides(dataclasses.replace(self, jobs=""), o) for o in job_overrides(self.jobs)
+        ]
+
+
+# ---------------------------------------------------------------------------- flat keys
+_TOP_ALIASES: dict[tuple[str, ...], str] = {
+    ("num_server_rounds",): "num-server-rounds",
+    ("seed",): "seed",
+    ("output_dir",): "output-dir",
+    ("jobs",): "jobs",
+    ("fleet", "num_facilities"): "num-facilities",
+    ("strategy", "name"): "strategy",
+}
+_SECTION_NAMES = {"strategy": "aggregation"}
+_ALIAS_TO_PATH = {v: k for k, v in _TOP_ALIASES.items()}
+
+T = TypeVar("T")
+
+
+def _kebab(name: str) -> str:
+    return name.replace("_", "-")
+
+
+def _flat_key(path: tuple[str, ...]) -> str:
+    if path in _TOP_ALIASES:
+        return _TOP_ALIASES[path]
+    head = (_SECTION_NAMES.get(path[0], path[0]),) if len(path) > 1 else ()
+    return ".".join(_kebab(p) for p in (*head, *path[1:])) if head else _kebab(path[0])
+
+
+def _walk(obj: Any, prefix: tuple[str, ...] = ()) -> dict[tuple[str, ...], Any]:
+    out: dict[tuple[str, ...], Any] = {}
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        path = (*prefix, f.name)
+        if dataclasses.is_dataclass(value):
+            out.update(_walk(value, path))
+        else:
+            out[path] = value
+    return out
+
+
+def _encode(value: Any) -> bool | int | float | str:
+    if value is None:
+        return ""
+    if isinstance(value, tuple | list):
+        return json.dumps(list(value))
+    if isinstance(value, bool | int | float | str):
+        return value
+    raise ConfigError(f"cannot put {value!r} ({type(value).__name__}) in a Flower run_config")
+
+
+def to_run_config(cfg: RunConfig) -> dict[str, bool | int | float | str]:
+    """Flatten ``cfg`` into Flower's ``run_config`` (scalar values, kebab-case keys)."""
+    return {_flat_key(path): _encode(v) for path, v in _walk(cfg).items()}
+
+
+def _field_types(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def _coerce(value: Any, annotation: Any, key: str) -> Any:
+    origin = typing.get_origin(annotation)
+    args = typing.get_args(annotation)
+    if origin in (Union, types.UnionType) and type(None) in args:
+        if value == "" or value is None:
+            return None
+        (inner,) = [a for a in args if a is not type(None)]
+        return _coerce(value, inner, key)
+    if origin is tuple:
+        items = json.loads(value) if isinstance(value, str) else list(value)
+        return tuple(_coerce(v, args[0], key) for v in items)
+    try:
+        if annotation is bool:
+            if isinstance(value, str):
+                if value.lower() not in ("true", "false"):
+                    raise ValueError
+                return value.lower() == "true"
+            return bool(value)
+        if annotation is int:
+            if isinstance(value, float) and not value.is_integer():
+                raise ValueError
+            return int(value)
+        if annotation is float:
+            return float(value)
+        if annotation is str:
+            return str(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{key} must be {annotation.__name__}. Found {value!r}") from None
+    return value
+
+
+def _build(cls: type[T], flat: Mapping[str, Any], prefix: tuple[str, ...], used: set[str]) -> T:
+    kwargs: dict[str, Any] = {}
+    hints = _field_types(cls)
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+        path = (*prefix, f.name)
+        annotation = hints[f.name]
+        if dataclasses.is_dataclass(annotation):
+            kwargs[f.name] = _build(annotation, flat, path, used)  # type: ignore[arg-type]
+            continue
+        key = _flat_key(path)
+        if key in flat:
+            used.add(key)
+            kwargs[f.name] = _coerce(flat[key], annotation, key)
+    return cls(**kwargs)
+
+
+def from_run_config(run_config: Mapping[str, Any], *, strict: bool = True) -> RunConfig:
+    """Inverse of :func:`to_run_config`; missing keys take their defaults.
+
+    Raises
+    ------
+    ConfigError
+        On a value of the wrong type, an invalid value, or (``strict``) an unknown key.
+    """
+    used: set[str] = set()
+    cfg = _build(RunConfig, run_config, (), used)
+    unknown = sorted(set(run_config) - used)
+    if strict and unknown:
+        raise ConfigError(f"unknown run_config keys: {unknown}")
+    return cfg
+
+
+def job_overrides(jobs: str) -> list[dict[str, Any]]:
+    """Parse the ``jobs`` JSON (a list of flat-key override mappings)."""
+    try:
+        parsed = json.loads(jobs)
+    except json.JSONDecodeError as err:
+        raise ConfigError(f"jobs must be a JSON list of objects. Found {jobs!r}: {err}") from None
+    if not isinstance(parsed, list) or not all(isinstance(j, dict) for j in parsed):
+        raise ConfigError(f"jobs must be a JSON list of objects. Found {jobs!r}")
+    return parsed
+
+
+def with_overrides(cfg: RunConfig, overrides: Mapping[str, Any]) -> RunConfig:
+    """Return ``cfg`` with flat-key ``overrides`` applied (validated)."""
+    flat: dict[str, Any] = dict(to_run_config(cfg))
+    unknown = sorted(set(overrides) - set(flat))
+    if unknown:
+        raise ConfigError(f"unknown override keys: {unknown}")
+    flat.update(overrides)
+    return from_run_config(flat)
+
+
+# ---------------------------------------------------------------------------- Hydra
+def register_hydra_configs() -> None:
+    """Register the structured configs with Hydra's ConfigStore (schema + groups)."""
+    from hydra.core.config_store import ConfigStore
+
+    cs = ConfigStore.instance()
+    cs.store(name="run_schema", node=RunConfig)
+    for name in FEDERATED_STRATEGIES + NON_FEDERATED_METHODS:
+        cs.store(group="strategy", name=f"{name}_schema", node=StrategyConfig(name=name))
+    cs.store(group="fleet", name="fleet_schema", node=FleetConfig)
+    cs.store(group="training", name="training_schema", node=TrainingConfig)
+    cs.store(group="privacy", name="privacy_schema", node=PrivacyConfig)
+
+
+def from_hydra(cfg: Any) -> RunConfig:
+    """Build a validated :class:`RunConfig` from a composed Hydra/OmegaConf config."""
+    from omegaconf import OmegaConf
+
+    data = OmegaConf.to_container(cfg, resolve=True)
+    if not isinstance(data, dict):
+        raise ConfigError(f"expected a mapping config. Found {type(data).__name__}")
+    return _from_nested(RunConfig, {str(k): v for k, v in data.items()}, ())
+
+
+def _from_nested(cls: type[T], data: Mapping[str, Any], prefix: tuple[str, ...]) -> T:
+    hints = _field_types(cls)
+    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - names)
+    if unknown:
+        where = ".".join(prefix) or "top level"
+        raise ConfigError(f"unknown config keys at {where}: {unknown}")
+    kwargs: dict[str, Any] = {}
+    for name, value in data.items():
+        annotation = hints[name]
+        path = (*prefix, name)
+        if dataclasses.is_dataclass(annotation):
+            kwargs[name] = _from_nested(annotation, value or {}, path)  # type: ignore[arg-type]
+        else:
+            kwargs[name] = _coerce(value, annotation, ".".join(path))
+    return cls(**kwargs)

@@ -1,0 +1,325 @@
+"""Drive several federated jobs in lockstep through one Flower Grid.
+
+Ray costs seconds to start for every ``flwr run``, and a round of 30 tiny messages leaves the
+simulation engine mostly idle (it polls every 0.1 s).  :class:`MultiplexRunner` therefore runs
+many *jobs* (a strategy on a fleet with a seed) in one run: each round it asks every job's
+strategy for its messages (standard ``Strategy.configure_train``), pushes all of them at once,
+pulls the replies, and hands each job its own replies (``aggregate_train``).  A job is any
+``flwr.serverapp.strategy.Strategy``: our own strategies and Flower's stock ones alike.
+
+Faults stay local: a job whose strategy raises is marked failed (logged, recorded) and the
+others go on; replies that arrive after the round timeout are dropped for that round.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import traceback
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+from flwr.app import ArrayRecord, ConfigRecord, Message, MetricRecord
+from flwr.serverapp import Grid
+from flwr.serverapp.strategy import Strategy
+
+from hierfedcea.results import JobRecorder, fleet_summary
+from hierfedcea.strategies.records import config_str, content_bytes, metrics_to_dict
+
+__all__ = ["Checkpointable", "Job", "MultiplexRunner", "ReportingStrategy"]
+
+log = logging.getLogger(__name__)
+
+#: Metrics a facility's reply carries about the model it *received* (evaluated before training).
+EVAL_PREFIX = "eval."
+
+
+@runtime_checkable
+class Checkpointable(Protocol):
+    """A strategy whose whole state can be saved and restored."""
+
+    def save_state(self, directory: Path) -> None:
+        """Save the state under ``directory``."""
+
+    def load_state(self, directory: Path) -> int:
+        """Restore the state saved under ``directory``; return the last completed round."""
+
+
+@runtime_checkable
+class ReportingStrategy(Protocol):
+    """A strategy that describes its last aggregation (trust scores, clusters, ...)."""
+
+    def last_report(self) -> dict[str, Any]:
+        """JSON-friendly report of the last ``aggregate_train``."""
+
+
+@dataclass
+class Job:
+    """One federated job of a multiplexed run.
+
+    Parameters
+    ----------
+    name : str
+        Unique name, also the job's output sub-directory.
+    index : int
+        Position in the run's job list (sent to facilities, which derive their job config).
+    strategy : Strategy
+        Any Flower Message-API strategy.
+    initial_arrays : ArrayRecord
+        Arrays handed to the first ``configure_train``.
+    num_rounds : int
+        Rounds this job runs.
+    recorder : JobRecorder
+        Where the job's outputs go.
+    train_config, evaluate_config : dict
+        Extra entries of the ConfigRecord sent with every train / evaluate message.
+    active_nodes : callable, optional
+        ``f(round) -> set of node ids`` allowed to receive this job's messages that round
+        (e.g. a facility that joins late); None: all nodes.
+    """
+
+    name: str
+    index: int
+    strategy: Strategy
+    initial_arrays: ArrayRecord
+    num_rounds: int
+    recorder: JobRecorder
+    train_config: dict[str, Any] = field(default_factory=dict)
+    evaluate_config: dict[str, Any] = field(default_factory=dict)
+    active_nodes: Callable[[int], set[int] | None] | None = None
+    arrays: ArrayRecord = field(init=False)
+    failed: str | None = field(default=None, init=False)
+    start_round: int = field(default=1, init=False)
+    last_summary: dict[str, float] = field(default_factory=dict, init=False)
+
+    def __post_init__(self) -> None:
+        self.arrays = self.initial_arrays
+
+    def config_record(self, server_round: int, extra: dict[str, Any]) -> ConfigRecord:
+        """ConfigRecord for this job's messages of ``server_round``."""
+        return ConfigRecord(
+            {"job-index": self.index, "job-name": self.name, "server-round": server_round, **extra}
+        )
+
+    def fail(self, stage: str, err: BaseException) -> None:
+        """Mark the job failed; the run goes on with the other jobs."""
+        self.failed = f"{stage}: {type(err).__name__}: {err}"
+        log.error("job %s failed in %s:\n%s", self.name, stage, traceback.format_exc())
+        self.recorder.write_final({"failed": self.failed})
+
+
+def _facility_of(reply: Message) -> str:
+    fac = reply.content.config_records.get("facility") if reply.has_content() else None
+    return config_str(fac, "facility-id") or f"node-{reply.metadata.src_node_id}"
+
+
+def _metrics_of(reply: Message) -> dict[str, float]:
+    if not reply.has_content():
+        return {}
+    out: dict[str, float] = {}
+    for record in reply.content.metric_records.values():
+        out.update(metrics_to_dict(record))
+    return out
+
+
+class MultiplexRunner:
+    """Run :class:`Job` s in lockstep over one Grid.
+
+    Parameters
+    ----------
+    grid : Grid
+        The ServerApp's grid.
+    jobs : sequence of Job
+        The jobs; they may differ in strategy, seed and number of rounds.
+    round_timeout : float
+        Seconds to wait for a round's replies.
+    pull_interval : float
+        Seconds between polls for replies.
+    checkpoint_every : int
+        Save checkpointable strategies every this many rounds (0: only at the end).
+    progress : callable, optional
+        ``f(round, max_round, jobs, seconds)`` called after each round (progress display).
+    """
+
+    def __init__(
+        self,
+        grid: Grid,
+        jobs: Sequence[Job],
+        *,
+        round_timeout: float = 600.0,
+        pull_interval: float = 0.01,
+        checkpoint_every: int = 10,
+        progress: Callable[[int, int, Sequence[Job], float], None] | None = None,
+    ) -> None:
+        names = [j.name for j in jobs]
+        if len(set(names)) != len(names):
+            raise ValueError(f"job names must be unique. Found {names}")
+        self.grid = grid
+        self.jobs = list(jobs)
+        self.round_timeout = round_timeout
+        self.pull_interval = pull_interval
+        self.checkpoint_every = checkpoint_every
+        self.progress = progress
+
+    # ------------------------------------------------------------------ exchange
+    def exchange(self, messages: Sequence[Message]) -> tuple[list[str], dict[str, Message]]:
+        """Push ``messages`` and pull replies until all arrive or the timeout passes.
+
+        Returns
+        -------
+        ids : list of str
+            The id of each pushed message, in the order of ``messages``.
+        replies : dict
+            ``{sent message id: reply}`` for the replies that arrived.
+        """
+        if not messages:
+            return [], {}
+        ids = list(self.grid.push_messages(messages))
+        pending = set(ids)
+        replies: dict[str, Message] = {}
+        deadline = time.monotonic() + self.round_timeout
+        while pending and time.monotonic() < deadline:
+            for reply in self.grid.pull_messages(list(pending)):
+                rid = reply.metadata.reply_to_message_id
+                replies[rid] = reply
+                pending.discard(rid)
+            if pending:
+                time.sleep(self.pull_interval)
+        if pending:
+            log.warning(
+                "%d replies missing after %.0f s; going on", len(pending), self.round_timeout
+            )
+        return ids, replies
+
+    def _collect(
+        self, server_round: int, stage: str, build: Callable[[Job], Iterable[Message]]
+    ) -> tuple[dict[str, list[Message]], dict[str, list[Message]]]:
+        """Build each active job's messages, exchange them all, and split replies by job."""
+        sent: dict[str, list[Message]] = {}
+        order: list[tuple[str, Message]] = []
+        for job in self.jobs:
+            if job.failed or server_round < job.start_round or server_round > job.num_rounds:
+                continue
+            try:
+                msgs = list(build(job))
+            except Exception as err:  # one job's bug must not end the others
+                job.fail(f"configure_{stage}", err)
+                continue
+            allowed = job.active_nodes(server_round) if job.active_nodes else None
+            if allowed is not None:
+                msgs = [m for m in msgs if m.metadata.dst_node_id in allowed]
+            sent[job.name] = msgs
+            order.extend((job.name, m) for m in msgs)
+        ids, replies = self.exchange([m for _, m in order])
+        by_job: dict[str, list[Message]] = {name: [] for name in sent}
+        for (name, _), mid in zip(order, ids, strict=True):
+            if mid in replies:
+                by_job[name].append(replies[mid])
+        return sent, by_job
+
+    # ------------------------------------------------------------------ rounds
+    def run(self) -> None:
+        """Run every job to its last round, then its final evaluation."""
+        max_round = max((j.num_rounds for j in self.jobs), default=0)
+        first = min((j.start_round for j in self.jobs), default=1)
+        for server_round in range(first, max_round + 1):
+            t0 = time.perf_counter()
+
+            def build(job: Job, r: int = server_round) -> Iterable[Message]:
+                return job.strategy.configure_train(
+                    r, job.arrays, job.config_record(r, job.train_config), self.grid
+                )
+
+            sent, replies = self._collect(server_round, "train", build)
+            elapsed = time.perf_counter() - t0
+            for job in self.jobs:
+                if job.name in sent:
+                    self._aggregate(job, server_round, sent[job.name], replies[job.name], elapsed)
+            if self.progress is not None:
+                self.progress(server_round, max_round, self.jobs, time.perf_counter() - t0)
+        self._final_evaluation(max_round)
+
+    def _aggregate(
+        self,
+        job: Job,
+        server_round: int,
+        sent: list[Message],
+        replies: list[Message],
+        elapsed: float,
+    ) -> None:
+        per_facility = {_facility_of(r): _metrics_of(r) for r in replies}
+        bytes_down = {
+            str(m.metadata.dst_node_id): content_bytes(m.content) for m in sent if m.has_content()
+        }
+        bytes_up = {_facility_of(r): content_bytes(r.content) for r in replies if r.has_content()}
+        try:
+            arrays, metrics = job.strategy.aggregate_train(server_round, replies)
+        except Exception as err:
+            job.fail("aggregate_train", err)
+            return
+        if arrays is not None:
+            job.arrays = arrays
+        evals = {
+            fid: {k[len(EVAL_PREFIX) :]: v for k, v in m.items() if k.startswith(EVAL_PREFIX)}
+            for fid, m in per_facility.items()
+        }
+        evals = {fid: e for fid, e in evals.items() if e}
+        job.last_summary = fleet_summary(evals) if evals else job.last_summary
+        report = job.strategy.last_report() if isinstance(job.strategy, ReportingStrategy) else {}
+        job.recorder.append_round(
+            {
+                "round": server_round,
+                # facilities evaluate the model they *received*: the one after round - 1
+                "eval_model_round": server_round - 1,
+                "fleet_eval": fleet_summary(evals) if evals else {},
+                "facilities": per_facility,
+                "aggregated": metrics_to_dict(metrics) if isinstance(metrics, MetricRecord) else {},
+                "strategy": report,
+                "messages_sent": len(sent),
+                "replies": len(replies),
+                "bytes_down": bytes_down,
+                "bytes_up": bytes_up,
+                "round_seconds": elapsed,
+            }
+        )
+        due = self.checkpoint_every and (
+            server_round % self.checkpoint_every == 0 or server_round == job.num_rounds
+        )
+        if due and isinstance(job.strategy, Checkpointable):
+            job.strategy.save_state(job.recorder.directory / "checkpoint")
+
+    def _final_evaluation(self, max_round: int) -> None:
+        final_round = max_round + 1
+        sent, replies = self._collect(
+            final_round,
+            "evaluate",
+            lambda job: job.strategy.configure_evaluate(
+                job.num_rounds,
+                job.arrays,
+                job.config_record(job.num_rounds, job.evaluate_config),
+                self.grid,
+            ),
+        )
+        for job in self.jobs:
+            if job.name not in sent:
+                continue
+            per_facility = {_facility_of(r): _metrics_of(r) for r in replies[job.name]}
+            try:
+                aggregated = job.strategy.aggregate_evaluate(job.num_rounds, replies[job.name])
+            except Exception as err:
+                job.fail("aggregate_evaluate", err)
+                continue
+            if isinstance(job.strategy, Checkpointable):
+                job.strategy.save_state(job.recorder.directory / "checkpoint")
+            job.recorder.write_final(
+                {
+                    "rounds": job.num_rounds,
+                    "facilities": per_facility,
+                    "fleet": fleet_summary(per_facility),
+                    "aggregated": metrics_to_dict(aggregated) if aggregated is not None else {},
+                    "missing_replies": len(sent[job.name]) - len(replies[job.name]),
+                }
+            )
+            job.recorder.close()

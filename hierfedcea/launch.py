@@ -1,0 +1,306 @@
+"""Launch ``flwr run`` simulations on a private, loopback SuperLink that we stop by pid.
+
+``flwr run`` starts a detached local SuperLink that outlives the run (DESIGN section 9).
+:class:`LocalSuperLink` starts that SuperLink itself — the same command ``flwr`` would run,
+on ports of our choosing and under a ``FLWR_HOME`` of our choosing — so that ``flwr run``
+finds it already up and uses it, and we can stop exactly the process we started.
+:func:`flwr_run` then runs the app with runtime dependency installation disabled (so nothing
+is downloaded at run time) and a TOML file of run-config overrides.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import TextIO
+
+from hierfedcea.errors import HierFedCEAError
+
+__all__ = ["LocalSuperLink", "flwr_env", "flwr_run", "free_port", "toml_overrides"]
+
+_STARTUP_TIMEOUT_S = 30.0
+
+
+def free_port() -> int:
+    """Return a TCP port on 127.0.0.1 that is free right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _bin(name: str) -> str:
+    """Path of a console script of the running interpreter's environment."""
+    candidate = Path(sys.executable).with_name(name)
+    if candidate.exists():
+        return str(candidate)
+    found = shutil.which(name)
+    if found is None:
+        raise HierFedCEAError(f"cannot find {name!r} next to {sys.executable} or on PATH")
+    return found
+
+
+def flwr_env(flwr_home: Path, http_port: int, control_port: int) -> dict[str, str]:
+    """Environment for ``flwr`` commands that talk to our SuperLink."""
+    env = os.environ.copy()
+    env.update(
+        {
+            "FLWR_HOME": str(flwr_home),
+            "FLWR_LOCAL_SUPERLINK_HTTP_API_PORT": str(http_port),
+            "FLWR_LOCAL_CONTROL_API_PORT": str(control_port),
+            "FLWR_DISABLE_RUNTIME_DEPENDENCY_INSTALLATION": "1",
+            "FLWR_DISABLE_UPDATE_CHECK": "1",
+            "RAY_ACCEL_ENV_VAR_OVERRIDE_ON_ZERO": "0",
+            "PYTHONUNBUFFERED": "1",
+        }
+    )
+    return env
+
+
+@dataclass
+class LocalSuperLink:
+    """A simulation SuperLink on loopback, started and stopped by this object.
+
+    Parameters
+    ----------
+    flwr_home : Path
+        ``FLWR_HOME`` for the SuperLink and for the ``flwr`` CLI talking to it.
+    http_port, control_port : int
+        Loopback ports (0: pick free ones).
+    """
+
+    flwr_home: Path
+    http_port: int = 0
+    control_port: int = 0
+    process: subprocess.Popen[bytes] | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.flwr_home = Path(self.flwr_home).resolve()
+        self.http_port = self.http_port or free_port()
+        self.control_port = self.control_port or free_port()
+
+    @property
+    def env(self) -> dict[str, str]:
+        """Environment for ``flwr`` commands that should use this SuperLink."""
+        return flwr_env(self.flwr_home, self.http_port, self.control_port)
+
+    @property
+    def log_file(self) -> Path:
+        """The SuperLink's own log."""
+        return self.flwr_home / "local-superlink" / "superlink.log"
+
+    def _healthy(self) -> bool:
+        try:
+            with urllib.request.urlopen(
+                f"http://127.0.0.1:{self.http_port}/health", timeout=1.0
+            ) as r:
+                return bool(r.status == 200)
+        except (urllib.error.URLError, OSError):
+            return False
+
+    def start(self) -> LocalSuperLink:
+        """Start the SuperLink and wait until it answers its health check."""
+        self.log_file.parent.mkdir(parents=True, exist_ok=True)
+        command = [
+            _bin("flower-superlink"),
+            "--insecure",
+            "--simulation",
+            "--isolation",
+            "subprocess",
+            "--control-api-address",
+            f"127.0.0.1:{self.control_port}",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(self.http_port),
+            "--log-file",
+            str(self.log_file),
+            "--database",
+            str(self.log_file.parent / "state.db"),
+        ]
+        self.process = subprocess.Popen(
+            command,
+            env=self.env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,  # its own process group: stop() ends it and its children
+        )
+        deadline = time.monotonic() + _STARTUP_TIMEOUT_S
+        while time.monotonic() < deadline:
+            if self.process.poll() is not None:
+                raise HierFedCEAError(
+                    f"flower-superlink exited with code {self.process.returncode}; "
+                    f"see {self.log_file}"
+                )
+            if self._healthy():
+                return self
+            time.sleep(0.1)
+        self.stop()
+        raise HierFedCEAError(f"flower-superlink did not become healthy in {_STARTUP_TIMEOUT_S} s")
+
+    def stop(self) -> None:
+        """Stop the SuperLink's process group (the pid we started), politely then firmly."""
+        if self.process is None or self.process.poll() is not None:
+            return
+        pgid = self.process.pid  # start_new_session: the group id is the pid we started
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(pgid, signal.SIGTERM)
+        try:
+            self.process.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(pgid, signal.SIGKILL)
+            self.process.wait(timeout=15)
+        # children (superexec, simulation) share the group; make sure none is left
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(pgid, signal.SIGKILL)
+
+    def __enter__(self) -> LocalSuperLink:
+        return self.start()
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.stop()
+
+
+def _toml_value(value: bool | int | float | str) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return repr(value)
+    escaped = str(value).replace("\\", "\\\\").replace('"', '\\"')
+    return f'"{escaped}"'
+
+
+def toml_overrides(run_config: Mapping[str, bool | int | float | str], path: Path) -> Path:
+    """Write flat run-config overrides as a TOML file ``flwr run --run-config`` accepts."""
+    lines = [f'"{k}" = {_toml_value(v)}' for k, v in sorted(run_config.items())]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+def flwr_run(
+    app_dir: Path,
+    *,
+    superlink: LocalSuperLink,
+    run_config: Mapping[str, bool | int | float | str],
+    num_supernodes: int,
+    num_cpus_per_client: int = 1,
+    extra_federation_config: Sequence[str] = (),
+    log_path: Path | None = None,
+    echo: bool = True,
+) -> int:
+    """Run ``flwr run <app_dir> --stream`` against ``superlink``; return its exit code.
+
+    Parameters
+    ----------
+    app_dir : Path
+        Directory holding the app's ``pyproject.toml``.
+    superlink : LocalSuperLink
+        A started SuperLink.
+    run_config : mapping
+        Flat run-config overrides (see :func:`hierfedcea.config.to_run_config`).
+    num_supernodes : int
+        Size of the simulated federation.
+    num_cpus_per_client : int
+        CPUs Ray reserves per ClientApp actor (1 gives two actors on a 2-core machine).
+    extra_federation_config : sequence of str
+        More ``key=value`` federation settings.
+    log_path : Path, optional
+        Also write the streamed log here.
+    echo : bool
+        Print the streamed log lines.
+    """
+    overrides = toml_overrides(run_config, superlink.flwr_home / "run-overrides.toml")
+    federation = " ".join(
+        [
+            f"num-supernodes={int(num_supernodes)}",
+            f"client-resources-num-cpus={int(num_cpus_per_client)}",
+            *extra_federation_config,
+        ]
+    )
+    command = [
+        _bin("flwr"),
+        "run",
+        str(Path(app_dir).resolve()),
+        "--stream",
+        "--federation-config",
+        federation,
+        "--run-config",
+        str(overrides),
+    ]
+    with _maybe_open(log_path) as log:
+        proc = subprocess.Popen(
+            command,
+            env=superlink.env,
+            cwd=str(app_dir),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            bufsize=1,
+        )
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            if echo:
+                sys.stdout.write(line)
+                sys.stdout.flush()
+            if log is not None:
+                log.write(line)
+        return proc.wait()
+
+
+@contextlib.contextmanager
+def _maybe_open(path: Path | None) -> Iterator[TextIO | None]:
+    if path is None:
+        yield None
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", encoding="utf-8") as fh:
+        yield fh
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m hierfedcea.launch <command ...>``: run a command against a private SuperLink.
+
+    Starts a simulation SuperLink on free loopback ports under a temporary ``FLWR_HOME``
+    (or ``$HIERFEDCEA_FLWR_HOME``), runs ``command`` with the environment that makes
+    ``flwr`` use it (and never install dependencies at run time), then stops the SuperLink
+    by its pid. Returns the command's exit code.
+    """
+    import tempfile
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args:
+        print("usage: python -m hierfedcea.launch <command ...>", file=sys.stderr)
+        return 2
+    home_env = os.environ.get("HIERFEDCEA_FLWR_HOME")
+    with contextlib.ExitStack() as stack:
+        home = (
+            Path(home_env)
+            if home_env
+            else Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="flwr-home-")))
+        )
+        link = stack.enter_context(LocalSuperLink(home))
+        if args[0] == "flwr":
+            args[0] = _bin("flwr")
+        proc = subprocess.run(args, env=link.env, check=False)
+        return proc.returncode
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

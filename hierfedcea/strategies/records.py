@@ -1,0 +1,132 @@
+"""Moving arrays in and out of Flower records, and measuring what is sent.
+
+The only place that converts between ``flwr.app.ArrayRecord`` and plain
+``{name: numpy.ndarray}`` mappings, and that counts bytes: the *payload* (raw array data)
+and what Flower actually transmits (the deflated object tree of a message's content).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Literal, overload
+
+import numpy as np
+from flwr.app import Array, ArrayRecord, ConfigRecord, MetricRecord, RecordDict
+from flwr.supercore.inflatable.inflatable_object import get_all_nested_objects
+from numpy.typing import NDArray
+
+from hierfedcea.errors import ReplyRejectedError
+
+#: Name of the ConfigRecord in which a facility states who it is
+#: (``facility-id``, ``crop-family``).
+FACILITY_RECORD = "facility"
+
+__all__ = [
+    "FACILITY_RECORD",
+    "arrays_to_record",
+    "config_str",
+    "content_bytes",
+    "metrics_to_dict",
+    "payload_bytes",
+    "record_to_arrays",
+    "weighted_metrics",
+]
+
+
+def arrays_to_record(arrays: Mapping[str, NDArray[np.generic]]) -> ArrayRecord:
+    """Pack named numpy arrays into an ArrayRecord (keys kept, C-contiguous copies)."""
+    return ArrayRecord({k: Array(np.ascontiguousarray(v)) for k, v in arrays.items()})
+
+
+@overload
+def record_to_arrays(
+    record: ArrayRecord, *, strict: Literal[True] = ...
+) -> dict[str, NDArray[np.generic]]: ...
+@overload
+def record_to_arrays(
+    record: ArrayRecord, *, strict: Literal[False]
+) -> dict[str, NDArray[np.generic] | None]: ...
+def record_to_arrays(
+    record: ArrayRecord, *, strict: bool = True
+) -> dict[str, NDArray[np.generic]] | dict[str, NDArray[np.generic] | None]:
+    """Unpack an ArrayRecord.
+
+    Parameters
+    ----------
+    record : ArrayRecord
+        Possibly from an untrusted facility.
+    strict : bool
+        True: an array that cannot be decoded raises ``ReplyRejectedError``. False: it
+        comes back as ``None`` (reply validation then rejects it, naming the key).
+    """
+    out: dict[str, NDArray[np.generic] | None] = {}
+    for key in record:
+        try:
+            out[key] = record[key].numpy()
+        except Exception as err:  # a malformed Array from a facility
+            if strict:
+                raise ReplyRejectedError(f"array {key!r} cannot be decoded: {err}") from err
+            out[key] = None
+    return out
+
+
+def metrics_to_dict(record: MetricRecord) -> dict[str, float]:
+    """Scalar metrics as floats (list-valued metrics are dropped)."""
+    return {k: float(v) for k, v in record.items() if isinstance(v, int | float)}
+
+
+def weighted_metrics(
+    contents: Sequence[RecordDict], weight_key: str = "num-examples"
+) -> dict[str, float]:
+    """``weight_key``-weighted mean of the scalar metrics every content has (np.average).
+
+    Unlike Flower's ``aggregate_metricrecords`` it tolerates facilities whose metric keys
+    differ: only keys present in every content are averaged; contents without a positive
+    finite weight are skipped.
+    """
+    rows: list[dict[str, float]] = []
+    for content in contents:
+        merged: dict[str, float] = {}
+        for record in content.metric_records.values():
+            merged.update(metrics_to_dict(record))
+        w = merged.get(weight_key)
+        if w is not None and np.isfinite(w) and w > 0:
+            rows.append(merged)
+    if not rows:
+        return {}
+    keys = set.intersection(*(set(r) for r in rows))
+    weights = np.array([r[weight_key] for r in rows], dtype=np.float64)
+    out = {}
+    for key in sorted(keys - {weight_key}):
+        values = np.array([r[key] for r in rows], dtype=np.float64)
+        if np.isfinite(values).all():
+            out[key] = float(np.average(values, weights=weights))
+    out[weight_key] = float(weights.sum())
+    return out
+
+
+def config_str(record: ConfigRecord | None, key: str) -> str | None:
+    """A string value of a ConfigRecord, or None."""
+    if record is None or key not in record:
+        return None
+    value = record[key]
+    return value if isinstance(value, str) else str(value)
+
+
+def payload_bytes(record: ArrayRecord) -> int:
+    """Bytes of raw array data in ``record`` (float32: 4 per parameter)."""
+    return sum(int(np.prod(record[k].shape, dtype=np.int64)) * _itemsize(record[k]) for k in record)
+
+
+def _itemsize(array: Array) -> int:
+    return int(np.dtype(array.dtype).itemsize)
+
+
+def content_bytes(content: RecordDict) -> int:
+    """Bytes Flower transmits for ``content``: sum of its deflated object tree.
+
+    Flower 1.42 ships a message as a tree of content-addressed objects (RecordDict,
+    each record, each Array); this sums their serialized sizes, headers included.
+    Message metadata (ids, routing, TTL) is not counted.
+    """
+    return sum(len(obj.deflate()) for obj in get_all_nested_objects(content).values())
