@@ -4,7 +4,14 @@ The Flower strategy (:mod:`hierfedcea.strategies`) only moves records between Fl
 functions:
 
 - :mod:`~hierfedcea.core.aggregation`: weighted means, cosine similarities, FLTrust scores;
-- :mod:`~hierfedcea.core.clustering`: crop-family clusters and their refinement.
+- :mod:`~hierfedcea.core.clustering`: crop-family clusters and their refinement;
+- :mod:`~hierfedcea.core.cohort`: the facility registry and the cold-start protocol;
+- :mod:`~hierfedcea.core.validation`: checks on replies and configuration values;
+- :mod:`~hierfedcea.core.params`: the validated parameters of a round;
+- :mod:`~hierfedcea.core.state`: the immutable server state with lossless save / load;
+- :mod:`~hierfedcea.core.hierarchical`: one server round of Algorithm 1;
+- :mod:`~hierfedcea.core.report`: what a round did;
+- :mod:`~hierfedcea.core.attacks`: Byzantine corruptions of updates, for experiments.
 """
 
 from __future__ import annotations
@@ -17,6 +24,14 @@ from hierfedcea.core.aggregation import (
     trust_weighted_delta,
     weighted_mean,
 )
+from hierfedcea.core.attacks import (
+    ATTACKS,
+    AttackConfig,
+    corrupt_parameters,
+    gaussian_noise,
+    scale,
+    sign_flip,
+)
 from hierfedcea.core.clustering import (
     Move,
     Refinement,
@@ -26,19 +41,63 @@ from hierfedcea.core.clustering import (
     refine,
     should_refine,
 )
+from hierfedcea.core.cohort import FOUNDING_ROUND, FacilityRecord, Registry, new_cluster_tier
+from hierfedcea.core.hierarchical import aggregate_round, arrays_for
+from hierfedcea.core.params import NEW_CLUSTER_INITS, HierFedCEAParams
+from hierfedcea.core.report import GLOBAL_UPDATE_STATUSES, FacilityOutcome, RoundReport
+from hierfedcea.core.state import HistoryEntry, StrategyState
+from hierfedcea.core.validation import (
+    CROP_FAMILY,
+    FACILITY_ID,
+    LOCAL_STEPS,
+    NUM_EXAMPLES,
+    REJECTION_CODES,
+    InvalidReplyError,
+    Reply,
+    ValidReply,
+    validate_reply,
+)
 
 __all__ = [
+    "ATTACKS",
+    "CROP_FAMILY",
+    "FACILITY_ID",
+    "FOUNDING_ROUND",
+    "GLOBAL_UPDATE_STATUSES",
+    "LOCAL_STEPS",
+    "NEW_CLUSTER_INITS",
+    "NUM_EXAMPLES",
+    "REJECTION_CODES",
+    "AttackConfig",
+    "FacilityOutcome",
+    "FacilityRecord",
+    "HierFedCEAParams",
+    "HistoryEntry",
+    "InvalidReplyError",
     "Move",
     "Refinement",
+    "Registry",
+    "Reply",
+    "RoundReport",
     "SimilarityMatrix",
+    "StrategyState",
     "TrustAggregate",
+    "ValidReply",
+    "aggregate_round",
+    "arrays_for",
     "cluster_for_family",
+    "corrupt_parameters",
     "cosine_matrix",
     "cosine_similarity",
+    "gaussian_noise",
     "initial_assignment",
+    "new_cluster_tier",
     "refine",
+    "scale",
     "should_refine",
+    "sign_flip",
     "trust_scores",
     "trust_weighted_delta",
+    "validate_reply",
     "weighted_mean",
 ]

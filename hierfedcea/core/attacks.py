@@ -1,0 +1,134 @@
+"""Byzantine corruptions of a facility's update, for robustness experiments.
+
+Each attack maps an honest update ``Δ`` (returned minus received parameters) to the update a
+faulty or malicious facility sends instead.  They are pure: randomness comes only from the
+``numpy.random.Generator`` passed in.
+
+========================  ====================================================
+``"none"``                ``Δ``
+``"sign-flip"``           ``-Δ`` (reverses the honest direction)
+``"scale"``               ``factor * Δ`` (boosting; ``factor < 0`` also flips)
+``"gaussian"``            ``Δ + N(0, std² I)`` (noise of ``std`` per coordinate)
+========================  ====================================================
+
+:func:`corrupt_parameters` applies one to a whole record of parameter arrays, which is what a
+client returns.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from hierfedcea.core.validation import require_choice, require_real
+from hierfedcea.errors import ConfigError
+
+__all__ = [
+    "ATTACKS",
+    "AttackConfig",
+    "corrupt_parameters",
+    "gaussian_noise",
+    "scale",
+    "sign_flip",
+]
+
+
+def sign_flip(update: ArrayLike) -> NDArray[np.float64]:
+    """Return ``-update``."""
+    return -np.asarray(update, dtype=np.float64)
+
+
+def scale(update: ArrayLike, factor: float) -> NDArray[np.float64]:
+    """Return ``factor * update`` (``factor`` finite)."""
+    f = require_real("factor", factor)
+    return f * np.asarray(update, dtype=np.float64)
+
+
+def gaussian_noise(update: ArrayLike, std: float, rng: np.random.Generator) -> NDArray[np.float64]:
+    """Return ``update + N(0, std² I)`` drawn from ``rng`` (``std`` >= 0, in update units)."""
+    s = require_real("std", std, 0.0)
+    u = np.asarray(update, dtype=np.float64)
+    return u + rng.normal(0.0, s, size=u.shape)
+
+
+def _none(u: NDArray[np.float64], c: AttackConfig, rng: np.random.Generator) -> NDArray[np.float64]:
+    return u
+
+
+#: Attack name -> ``f(update, config, rng)``.
+ATTACKS: Mapping[
+    str, Callable[[NDArray[np.float64], AttackConfig, np.random.Generator], NDArray[np.float64]]
+] = {
+    "none": _none,
+    "sign-flip": lambda u, c, rng: sign_flip(u),
+    "scale": lambda u, c, rng: scale(u, c.factor),
+    "gaussian": lambda u, c, rng: gaussian_noise(u, c.std, rng),
+}
+
+
+@dataclass(frozen=True)
+class AttackConfig:
+    """One attack and its parameters.
+
+    Parameters
+    ----------
+    kind : str
+        A key of :data:`ATTACKS`.
+    factor : float
+        Multiplier of ``"scale"`` (finite).
+    std : float
+        Standard deviation of ``"gaussian"``, >= 0, in the units of the parameters.
+    """
+
+    kind: str = "none"
+    factor: float = 10.0
+    std: float = 1.0
+
+    def __post_init__(self) -> None:
+        require_choice("kind", self.kind, tuple(ATTACKS))
+        require_real("factor", self.factor)
+        require_real("std", self.std, 0.0)
+
+    def apply(self, update: ArrayLike, rng: np.random.Generator) -> NDArray[np.float64]:
+        """Corrupt one update vector (any shape)."""
+        return ATTACKS[self.kind](np.asarray(update, dtype=np.float64), self, rng)
+
+
+def corrupt_parameters(
+    sent: Mapping[str, NDArray[np.floating]],
+    trained: Mapping[str, NDArray[np.floating]],
+    attack: AttackConfig,
+    rng: np.random.Generator,
+) -> dict[str, NDArray[np.floating]]:
+    """Parameters a Byzantine facility returns: ``sent + attack(trained - sent)``.
+
+    Parameters
+    ----------
+    sent, trained : mapping of str to ndarray
+        Same keys and shapes: what the server sent and what honest training produced.
+    attack : AttackConfig
+    rng : numpy.random.Generator
+        Source of any randomness (draws follow the key order of ``sent``).
+
+    Returns
+    -------
+    dict of str to ndarray
+        Arrays of the dtypes of ``trained``.
+    """
+    if set(sent) != set(trained):
+        raise ConfigError(
+            f"sent and trained must have the same keys. Found {sorted(sent)!r} and "
+            f"{sorted(trained)!r}"
+        )
+    out: dict[str, NDArray[np.floating]] = {}
+    for key, s in sent.items():
+        t = trained[key]
+        if np.shape(s) != np.shape(t):
+            raise ConfigError(f"{key!r}: shapes differ, {np.shape(s)} and {np.shape(t)}")
+        base = np.asarray(s, dtype=np.float64)
+        delta = attack.apply(np.asarray(t, dtype=np.float64) - base, rng)
+        out[key] = (base + delta).astype(np.asarray(t).dtype)
+    return out
