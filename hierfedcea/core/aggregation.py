@@ -147,7 +147,7 @@ def trust_scores(updates: ArrayLike, g_ref: ArrayLike) -> FloatArray:
     return np.maximum(cosine_matrix(updates, ref[None, :])[:, 0], 0.0)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # holds arrays: compare fields explicitly
 class TrustAggregate:
     """Outcome of :func:`trust_weighted_delta`.
 
@@ -174,7 +174,11 @@ class TrustAggregate:
 
 
 def trust_weighted_delta(
-    updates: ArrayLike, num_examples: ArrayLike | Sequence[float], g_ref: ArrayLike
+    updates: ArrayLike,
+    num_examples: ArrayLike | Sequence[float],
+    g_ref: ArrayLike,
+    *,
+    normalize: bool = False,
 ) -> TrustAggregate:
     """Trust- and data-weighted mean update (paper eq. (5), FLTrust style).
 
@@ -186,6 +190,10 @@ def trust_weighted_delta(
         Numbers of local examples n_k (finite, >= 0).
     g_ref : array_like, shape (d,)
         Reference update direction.
+    normalize : bool
+        Rescale every update to the norm of ``g_ref`` before averaging, as FLTrust does
+        (``Δ_k ||g_ref|| / ||Δ_k||``), so that a facility cannot gain influence by inflating
+        a well-aligned update.  The paper's eq. (5) does not (default False).
 
     Returns
     -------
@@ -203,4 +211,10 @@ def trust_weighted_delta(
     total = raw.sum()
     if not total > 0:
         return TrustAggregate(delta=None, scores=scores, weights=np.zeros_like(raw))
+    if normalize:
+        norms = np.linalg.norm(m, axis=1)
+        ref_norm = float(np.linalg.norm(np.asarray(g_ref, dtype=np.float64)))
+        # a zero update has score 0, so its (arbitrary) factor 0 never matters
+        factor = np.divide(ref_norm, norms, out=np.zeros_like(norms), where=norms > 0)
+        m = m * factor[:, None]
     return TrustAggregate(delta=weighted_mean(m, raw), scores=scores, weights=raw / total)

@@ -83,7 +83,7 @@ class Move:
     gain: float
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # holds arrays: compare fields explicitly
 class SimilarityMatrix:
     """``values[i, j] = cos(update of facilities[i], centroid of clusters[j])``."""
 
@@ -96,7 +96,7 @@ class SimilarityMatrix:
         return float(self.values[self.facilities.index(facility), self.clusters.index(cluster)])
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # holds arrays: compare fields explicitly
 class Refinement:
     """Outcome of :func:`refine`."""
 

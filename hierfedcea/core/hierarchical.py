@@ -11,8 +11,9 @@ the round's replies into the next state and a :class:`~hierfedcea.core.report.Ro
 3. deltas are taken against what the state sent: ``Δ_G = θ_G,k - θ_G``,
    ``Δ_C = θ_C,k - θ_C[cluster of k]``; only *contributing* replies (founders, and newcomers
    past ``t_warm_steps``) enter the aggregates and the refinement;
-4. tier 1: ``θ_G += Σ TS_k n_k Δ_G,k / Σ TS_i n_i`` (or n_k weights with trust off); if every
-   trust score is 0 the previous tier is kept (``no-trusted-update``);
+4. tier 1: ``θ_G += Σ TS_k n_k Δ_G,k / Σ TS_i n_i`` (or n_k weights with trust off; with
+   ``trust_normalize`` each Δ_G,k is first rescaled to ``||g_ref||``); if every trust score is
+   0 the previous tier is kept (``no-trusted-update``);
 5. tier 2: ``θ_Cj += Σ_{k∈C_j} n_k Δ_C,k / Σ n_i`` for each cluster with contributors;
 6. refinement on cadence (:func:`~hierfedcea.core.clustering.should_refine`) with the round's
    tier-2 deltas; moved facilities are sent their new cluster's model from the next round.
@@ -231,7 +232,7 @@ def aggregate_round(
         nk = np.array([n[f] for f in contrib])
         delta: NDArray[np.float64] | None
         if ref is not None:
-            agg = trust_weighted_delta(upd, nk, ref)
+            agg = trust_weighted_delta(upd, nk, ref, normalize=params.trust_normalize)
             scores = dict(zip(contrib, agg.scores.tolist(), strict=True))
             g_weights = dict(zip(contrib, agg.weights.tolist(), strict=True))
             delta = agg.delta

@@ -35,6 +35,10 @@ class HierFedCEAParams:
         >= 0.  The paper reuses the symbol T_warm (= 20) for this; the default is 20 steps.
     trust : bool
         Weight tier 1 by FLTrust scores ``TS_k n_k`` (True) or by ``n_k`` alone (False).
+    trust_normalize : bool
+        With trust on, rescale each tier-1 update to the norm of ``g_ref`` before averaging
+        (FLTrust's magnitude normalisation; defends against boosted updates).  Not in the
+        paper's eq. (5), so off by default.
     refine : bool
         Whether phase-2 cluster refinement runs at all.
     proximal_mu : float
@@ -49,6 +53,7 @@ class HierFedCEAParams:
     t_warm: int = 20
     t_warm_steps: int = 20
     trust: bool = True
+    trust_normalize: bool = False
     refine: bool = True
     proximal_mu: float = 0.01
     new_cluster_init: str = "fleet-mean"
@@ -60,6 +65,7 @@ class HierFedCEAParams:
         require_int("t_warm", self.t_warm, 0)
         require_int("t_warm_steps", self.t_warm_steps, 0)
         require_bool("trust", self.trust)
+        require_bool("trust_normalize", self.trust_normalize)
         require_bool("refine", self.refine)
         require_real("proximal_mu", self.proximal_mu, 0.0)
         require_choice("new_cluster_init", self.new_cluster_init, NEW_CLUSTER_INITS)

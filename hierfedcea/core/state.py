@@ -78,7 +78,7 @@ def _frozen_tier(what: str, layout: TierLayout, tier: Tier, arrays: ArrayMap) ->
     return MappingProxyType(out)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # holds arrays: compare fields explicitly
 class StrategyState:
     """Immutable server state of HierFedCEA (see the module docstring).
 

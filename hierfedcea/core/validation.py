@@ -74,7 +74,7 @@ class InvalidReplyError(ReplyRejectedError):
         super().__init__(f"reply from facility {facility!r} rejected ({code}): {detail}")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # holds arrays: compare fields explicitly
 class Reply:
     """A raw, unchecked facility reply.
 
@@ -115,7 +115,7 @@ class Reply:
         return cls(arrays=dict(arrays), metrics=metrics)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # holds arrays: compare fields explicitly
 class ValidReply:
     """A checked reply; ``vectors`` holds each shared tier flattened (layout order, float64)."""
 

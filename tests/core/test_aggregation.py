@@ -103,3 +103,20 @@ def test_all_zero_trust_is_an_explicit_no_trusted_update():
 def test_trust_weighted_delta_rejects_bad_num_examples():
     with pytest.raises(ConfigError, match=r"-1\.0"):
         trust_weighted_delta(np.ones((2, 2)), [1.0, -1.0], [1.0, 0.0])
+
+
+def test_normalize_rescales_updates_to_the_reference_norm_like_fltrust():
+    g = np.array([3.0, 4.0])  # norm 5
+    u = np.array([[1.0, 0.0], [0.0, 1000.0], [-1.0, 0.0]])  # the second is boosted
+    n = np.array([1.0, 1.0, 1.0])
+    ts = np.array([0.6, 0.8, 0.0])  # cos with g
+    plain = trust_weighted_delta(u, n, g)
+    fltrust = trust_weighted_delta(u, n, g, normalize=True)
+    assert_allclose(plain.scores, ts, rtol=1e-15)
+    assert plain.delta is not None
+    assert fltrust.delta is not None
+    assert_allclose(plain.delta, (0.6 * u[0] + 0.8 * u[1]) / 1.4, rtol=1e-15)
+    assert_allclose(
+        fltrust.delta, (0.6 * np.array([5.0, 0.0]) + 0.8 * np.array([0.0, 5.0])) / 1.4, rtol=1e-15
+    )
+    assert np.linalg.norm(fltrust.delta) <= 5.0

@@ -408,3 +408,28 @@ def test_a_round_without_replies_keeps_everything():
     assert rep.global_kept
     assert_array_equal(new.global_tier["encoder/w"], state.global_tier["encoder/w"])
     assert_array_equal(new.cluster_tiers["a"]["head.w"], state.cluster_tiers["a"]["head.w"])
+
+
+def test_trust_normalize_caps_a_boosting_attacker():
+    state = StrategyState.initial(GENERIC_MAP, generic_arrays(19))
+    g_ref = np.random.default_rng(1).normal(size=8)
+    replies = []
+    for k in range(4):
+        sent = arrays_for(state, params=HierFedCEAParams())
+        d = 0.01 * g_ref.reshape(4, 2)
+        if k == 3:  # well aligned but boosted 1000 x
+            d = AttackConfig("scale", factor=1000.0).apply(d, np.random.default_rng(0))
+        replies.append(
+            Reply.make(
+                f"f{k}", "x", 10.0, 1, {**sent, "global/encoder/w": sent["global/encoder/w"] + d}
+            )
+        )
+    moved = {}
+    for normalize in (False, True):
+        p = HierFedCEAParams(trust_normalize=normalize)
+        new, _ = aggregate_round(state, replies, g_ref, p)
+        moved[normalize] = np.linalg.norm(
+            new.global_tier["encoder/w"] - state.global_tier["encoder/w"]
+        )
+    assert moved[False] > 100 * np.linalg.norm(g_ref) * 0.01
+    assert moved[True] == pytest.approx(np.linalg.norm(g_ref), rel=1e-9)
