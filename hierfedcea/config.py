@@ -25,6 +25,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, TypeVar, Union
 
+from hierfedcea.core.params import HierFedCEAParams
 from hierfedcea.errors import ConfigError
 from hierfedcea.privacy.config import PrivacyConfig
 
@@ -178,17 +179,23 @@ class StrategyConfig:
     trim_beta: float = 0.2
     krum_byzantine: int = 3
 
+    def hierfedcea_params(self, proximal_mu: float) -> HierFedCEAParams:
+        """The core's parameters of a HierFedCEA round (validated there)."""
+        return HierFedCEAParams(
+            tau=self.tau,
+            min_cluster_size=self.min_cluster_size,
+            refine_every=self.refine_every,
+            t_warm=self.t_warm,
+            t_warm_steps=self.t_warm_steps,
+            trust=self.trust,
+            refine=self.refine,
+            proximal_mu=proximal_mu,
+        )
+
     def __post_init__(self) -> None:
         known = FEDERATED_STRATEGIES + NON_FEDERATED_METHODS
         _require(self.name in known, f"strategy must be one of {known}. Found {self.name!r}")
-        _require(0.0 <= self.tau <= 1.0, f"tau must be in [0, 1]. Found {self.tau!r}")
-        _require(
-            self.min_cluster_size >= 1,
-            f"min_cluster_size must be >= 1. Found {self.min_cluster_size!r}",
-        )
-        _require(self.refine_every >= 1, f"refine_every must be >= 1. Found {self.refine_every!r}")
-        _require(self.t_warm >= 0, f"t_warm must be >= 0. Found {self.t_warm!r}")
-        _require(self.t_warm_steps >= 0, f"t_warm_steps must be >= 0. Found {self.t_warm_steps!r}")
+        self.hierfedcea_params(0.0)  # the core validates tau, sizes, cadence and warm-up
         _require(
             self.tier_map in _TIER_MAPS,
             f"tier_map must be one of {_TIER_MAPS}. Found {self.tier_map!r}",

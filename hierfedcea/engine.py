@@ -13,24 +13,24 @@ others go on; replies that arrive after the round timeout are dropped for that r
 
 from __future__ import annotations
 
-import logging
 import time
 import traceback
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
+from logging import ERROR, WARNING
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 from flwr.app import ArrayRecord, ConfigRecord, Message, MetricRecord
 from flwr.serverapp import Grid
 from flwr.serverapp.strategy import Strategy
+from flwr.supercore import log
 
 from hierfedcea.results import JobRecorder, fleet_summary
 from hierfedcea.strategies.records import config_str, content_bytes, metrics_to_dict
 
 __all__ = ["Checkpointable", "Job", "MultiplexRunner", "ReportingStrategy"]
 
-log = logging.getLogger(__name__)
 
 #: Metrics a facility's reply carries about the model it *received* (evaluated before training).
 EVAL_PREFIX = "eval."
@@ -106,7 +106,7 @@ class Job:
     def fail(self, stage: str, err: BaseException) -> None:
         """Mark the job failed; the run goes on with the other jobs."""
         self.failed = f"{stage}: {type(err).__name__}: {err}"
-        log.error("job %s failed in %s:\n%s", self.name, stage, traceback.format_exc())
+        log(ERROR, "job %s failed in %s:\n%s", self.name, stage, traceback.format_exc())
         self.recorder.write_final({"failed": self.failed})
 
 
@@ -164,20 +164,23 @@ class MultiplexRunner:
         self.progress = progress
 
     # ------------------------------------------------------------------ exchange
-    def exchange(self, messages: Sequence[Message]) -> tuple[list[str], dict[str, Message]]:
+    def exchange(self, messages: Sequence[Message]) -> dict[str, Message]:
         """Push ``messages`` and pull replies until all arrive or the timeout passes.
+
+        Pushing sets each message's ``metadata.message_id``; a message the link refuses
+        (e.g. addressed to an unknown node) is logged and not waited for.
 
         Returns
         -------
-        ids : list of str
-            The id of each pushed message, in the order of ``messages``.
-        replies : dict
+        dict
             ``{sent message id: reply}`` for the replies that arrived.
         """
         if not messages:
-            return [], {}
-        ids = list(self.grid.push_messages(messages))
-        pending = set(ids)
+            return {}
+        pending = set(self.grid.push_messages(messages))
+        refused = [m.metadata.dst_node_id for m in messages if m.metadata.message_id not in pending]
+        if refused:
+            log(WARNING, "the link refused %d messages (to nodes %s)", len(refused), refused[:10])
         replies: dict[str, Message] = {}
         deadline = time.monotonic() + self.round_timeout
         while pending and time.monotonic() < deadline:
@@ -188,17 +191,19 @@ class MultiplexRunner:
             if pending:
                 time.sleep(self.pull_interval)
         if pending:
-            log.warning(
-                "%d replies missing after %.0f s; going on", len(pending), self.round_timeout
+            log(
+                WARNING,
+                "%d replies missing after %.0f s; going on",
+                len(pending),
+                self.round_timeout,
             )
-        return ids, replies
+        return replies
 
     def _collect(
         self, server_round: int, stage: str, build: Callable[[Job], Iterable[Message]]
     ) -> tuple[dict[str, list[Message]], dict[str, list[Message]]]:
         """Build each active job's messages, exchange them all, and split replies by job."""
         sent: dict[str, list[Message]] = {}
-        order: list[tuple[str, Message]] = []
         for job in self.jobs:
             if job.failed or server_round < job.start_round or server_round > job.num_rounds:
                 continue
@@ -211,12 +216,11 @@ class MultiplexRunner:
             if allowed is not None:
                 msgs = [m for m in msgs if m.metadata.dst_node_id in allowed]
             sent[job.name] = msgs
-            order.extend((job.name, m) for m in msgs)
-        ids, replies = self.exchange([m for _, m in order])
-        by_job: dict[str, list[Message]] = {name: [] for name in sent}
-        for (name, _), mid in zip(order, ids, strict=True):
-            if mid in replies:
-                by_job[name].append(replies[mid])
+        replies = self.exchange([m for msgs in sent.values() for m in msgs])
+        by_job = {
+            name: [replies[m.metadata.message_id] for m in msgs if m.metadata.message_id in replies]
+            for name, msgs in sent.items()
+        }
         return sent, by_job
 
     # ------------------------------------------------------------------ rounds
