@@ -1,0 +1,5 @@
+# Fleet heterogeneity level full (paper Fig. 2).
+num_facilities: 30
+heterogeneity: full
+data_days: 10.0
+val_fraction: 0.2

@@ -1,0 +1,2 @@
+# No differential privacy (epsilon = infinity).
+mode: none

@@ -1,0 +1,2 @@
+# Method fedprox (see hierfedcea.methods for what it shares and its source paper).
+name: fedprox

@@ -1,0 +1,2 @@
+# Method fedtrimmedavg (see hierfedcea.methods for what it shares and its source paper).
+name: fedtrimmedavg

@@ -1,0 +1,3 @@
+# Ablation: crop-family clusters only, no gradient-similarity refinement.
+defaults: [hierfedcea]
+refine: false

@@ -1,0 +1,3 @@
+# Ablation: tier 1 weighted by n_k only (no FLTrust trust scores).
+defaults: [hierfedcea]
+trust: false

@@ -1,0 +1,2 @@
+# Method perfedavg (see hierfedcea.methods for what it shares and its source paper).
+name: perfedavg

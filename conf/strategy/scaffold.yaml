@@ -1,0 +1,2 @@
+# Method scaffold (see hierfedcea.methods for what it shares and its source paper).
+name: scaffold
