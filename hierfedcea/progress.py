@@ -22,7 +22,7 @@ class _JobLike(Protocol):
 
 def format_seconds(seconds: float) -> str:
     """``75.0 -> '1m15s'``; ``3700 -> '1h01m'``."""
-    s = int(round(seconds))
+    s = round(seconds)
     if s < 60:
         return f"{s}s"
     if s < 3600:

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import tomllib
 from pathlib import Path
 
 import pytest
+import tomli as tomllib
 from flwr.common.config import flatten_dict
 
 from hierfedcea.config import (

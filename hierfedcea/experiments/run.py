@@ -1,4 +1,4 @@
-"""Hydra entry point: compose a configuration and run it through Flower's simulation engine.
+r"""Hydra entry point: compose a configuration and run it through Flower's simulation engine.
 
 Examples::
 
