@@ -1,0 +1,313 @@
+"""The privacy configuration: which guarantee, which clip norms, which noise (or which target).
+
+:class:`PrivacyConfig` is a frozen, validated dataclass of primitive fields so it can be a
+Hydra structured config and travel in a Flower ``run_config``.  It only *describes* the
+privacy setting; :func:`hierfedcea.privacy.calibration.plan_privacy` turns it into the noise
+multipliers of a concrete run (which needs the sampling rate and the planned rounds).
+
+Modes
+-----
+``"none"``
+    No differential privacy (the epsilon = infinity reference).
+``"sample"``
+    Record-level DP-SGD inside each facility: every local step draws a Poisson batch
+    (rate ``q = B / n``), clips each example's gradient *per tier* to ``C_t`` and adds
+    ``N(0, z_t^2 C_t^2 I)`` to each tier's summed gradient.  Neighbouring datasets differ
+    by one record of one facility (add/remove).
+``"facility"``
+    Facility-level DP, the paper's Algorithm 1 lines 11-12: local training is not private
+    per record; each tier's round update is clipped to ``C_t`` (L2) and noised with
+    ``N(0, z_t^2 C_t^2 I)`` before it leaves the facility.  Neighbouring: one facility's
+    whole data replaced by none (its update replaced by zero, sensitivity ``C_t``).
+
+The local tier
+--------------
+The local tier never leaves the facility, but in ``"sample"`` mode it is computed from the
+data and feeds the next gradients of the shared tiers; trained without noise it would be
+hidden data-dependent state and void the guarantee for the shared tiers.  ``local_tier``
+chooses how it is handled:
+
+``"noised"`` (default)
+    clipped and noised as its own tier (``clip_local``, ``noise_local`` /
+    ``target_epsilon_local``) and counted in the joint epsilon;
+``"frozen"``
+    not trained at all while the facility releases updates;
+``"after_release"``
+    frozen while updates are released; trained (without noise) only after the
+    facility's last release, see :meth:`hierfedcea.training.LocalTrainer.personalize`.
+
+In ``"facility"`` mode the whole facility is the privacy unit: any processing of its own
+data before the update is clipped, the local tier included, is covered by the clip, so the
+local tier is trained normally (``local_tier`` is ignored).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from hierfedcea.errors import ConfigError
+
+__all__ = [
+    "ACCOUNTANTS",
+    "LOCAL_TIER_HANDLING",
+    "PRIVACY_MODES",
+    "PrivacyConfig",
+    "TierNoise",
+]
+
+#: Privacy modes (see the module docstring).
+PRIVACY_MODES: tuple[str, ...] = ("none", "sample", "facility")
+#: How the local tier is handled in ``"sample"`` mode.
+LOCAL_TIER_HANDLING: tuple[str, ...] = ("noised", "frozen", "after_release")
+#: dp-accounting accountants: Renyi DP and privacy loss distributions.
+ACCOUNTANTS: tuple[str, ...] = ("rdp", "pld")
+
+
+def _positive_finite(name: str, value: float) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(f"{name} must be a number. Found {value!r}")
+    if not (math.isfinite(value) and value > 0):
+        raise ConfigError(f"{name} must be finite and > 0. Found {value!r}")
+
+
+def _noise(name: str, value: float | None) -> None:
+    if value is None:
+        return
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(f"{name} must be a number or None. Found {value!r}")
+    if not (math.isfinite(value) and value >= 0):
+        raise ConfigError(f"{name} must be finite and >= 0. Found {value!r}")
+
+
+@dataclass(frozen=True)
+class PrivacyConfig:
+    """Differential-privacy settings of a run.
+
+    Per-tier fields come in the fixed order global (tier 1), cluster (tier 2), local (tier 3).
+    A noise multiplier left ``None`` is calibrated from the tier's epsilon target (or from the
+    joint target) for the planned rounds before training.
+
+    Parameters
+    ----------
+    mode : {"none", "sample", "facility"}
+        Which guarantee (see the module docstring).  Default ``"sample"`` (DP-SGD).
+    delta : float
+        Target delta, in (0, 1); must also be below 1/n where n is the number of privacy
+        units (records of a facility in ``"sample"`` mode, facilities in ``"facility"``
+        mode), checked by :meth:`check_delta` once n is known.  Default 1e-5.
+    clip_global, clip_cluster, clip_local : float
+        L2 clip norms C_t (> 0): of each example's tier gradient in ``"sample"`` mode, of the
+        tier's round update in ``"facility"`` mode.  Default 1.0 (paper: C = 1.0).
+    noise_global, noise_cluster, noise_local : float or None
+        Noise multipliers z_t (>= 0; noise std z_t C_t).  ``None``: calibrate from a target.
+    target_epsilon_global, target_epsilon_cluster, target_epsilon_local : float
+        Per-tier epsilon targets (> 0) at ``delta`` over the planned rounds, each tier's
+        noise on its own.  Defaults 8 / 4 (paper Table I) and 8 for a noised local tier.
+        They are *not* a joint guarantee: see :mod:`hierfedcea.privacy.accounting`.
+    target_epsilon_joint : float or None
+        If set, calibrate the joint mechanism (all noised tiers together) to this epsilon
+        and split it over the tiers by ``joint_split``; every ``noise_*`` must be ``None``.
+    joint_split : tuple of float
+        Shares (global, cluster, local) of the joint target, >= 0, normalised over the
+        noised tiers: tier t gets ``z_t = z_joint / sqrt(w_t)``, i.e. the share ``w_t`` of
+        the joint mechanism's inverse noise variance ``z_joint^-2 = sum_t z_t^-2``.
+        Default equal shares (the same noise multiplier on every tier).
+    accountant : {"rdp", "pld"}
+        Accountant used to calibrate (both are always reported).  Default ``"rdp"``.
+    local_tier : {"noised", "frozen", "after_release"}
+        Local-tier handling in ``"sample"`` mode (see the module docstring).
+    secure_rng : bool
+        Draw Poisson sampling and noise from the operating system's CSPRNG instead of a
+        seeded ``torch.Generator`` (see :mod:`hierfedcea.privacy.noise`).  Default False.
+    participation_rate : float
+        ``"facility"`` mode: rate p in (0, 1] at which a facility is Poisson-sampled into a
+        round.  1 (default) accounts every round it takes part in as one Gaussian mechanism;
+        p < 1 accounts every server round as a p-subsampled Gaussian, which holds only
+        against parties that cannot see who took part (not the server).
+    sampling_rate_grid : float
+        Relative grid step r >= 0 for the accountant's cache: a sampling rate q is rounded
+        *up* to the next point of the geometric grid (1 + r)^k, a valid (conservative)
+        bound because epsilon grows with q.  0 (default): exact q.
+    """
+
+    mode: str = "sample"
+    delta: float = 1e-5
+    clip_global: float = 1.0
+    clip_cluster: float = 1.0
+    clip_local: float = 1.0
+    noise_global: float | None = None
+    noise_cluster: float | None = None
+    noise_local: float | None = None
+    target_epsilon_global: float = 8.0
+    target_epsilon_cluster: float = 4.0
+    target_epsilon_local: float = 8.0
+    target_epsilon_joint: float | None = None
+    joint_split: tuple[float, ...] = (1.0, 1.0, 1.0)
+    accountant: str = "rdp"
+    local_tier: str = "noised"
+    secure_rng: bool = False
+    participation_rate: float = 1.0
+    sampling_rate_grid: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.mode not in PRIVACY_MODES:
+            raise ConfigError(f"mode must be one of {PRIVACY_MODES}. Found {self.mode!r}")
+        if self.local_tier not in LOCAL_TIER_HANDLING:
+            raise ConfigError(
+                f"local_tier must be one of {LOCAL_TIER_HANDLING}. Found {self.local_tier!r}"
+            )
+        if self.accountant not in ACCOUNTANTS:
+            raise ConfigError(f"accountant must be one of {ACCOUNTANTS}. Found {self.accountant!r}")
+        if isinstance(self.delta, bool) or not isinstance(self.delta, int | float):
+            raise ConfigError(f"delta must be a number. Found {self.delta!r}")
+        if not 0.0 < self.delta < 1.0:
+            raise ConfigError(f"delta must be in (0, 1). Found {self.delta!r}")
+        for name in ("clip_global", "clip_cluster", "clip_local"):
+            _positive_finite(name, getattr(self, name))
+        for name in ("noise_global", "noise_cluster", "noise_local"):
+            _noise(name, getattr(self, name))
+        for name in ("target_epsilon_global", "target_epsilon_cluster", "target_epsilon_local"):
+            _positive_finite(name, getattr(self, name))
+        if self.target_epsilon_joint is not None:
+            _positive_finite("target_epsilon_joint", self.target_epsilon_joint)
+            given = [
+                n
+                for n in ("noise_global", "noise_cluster", "noise_local")
+                if getattr(self, n) is not None
+            ]
+            if given:
+                raise ConfigError(
+                    "target_epsilon_joint calibrates every noise multiplier; leave "
+                    f"{given} as None. Found target_epsilon_joint={self.target_epsilon_joint!r}"
+                )
+        split = tuple(self.joint_split)
+        if len(split) != 3 or not all(
+            isinstance(w, int | float) and not isinstance(w, bool) and math.isfinite(w) and w >= 0
+            for w in split
+        ):
+            raise ConfigError(
+                "joint_split must be three finite shares >= 0 (global, cluster, local). "
+                f"Found {self.joint_split!r}"
+            )
+        if not sum(split[:2]) > 0:
+            raise ConfigError(
+                f"joint_split must give the shared tiers a share > 0. Found {self.joint_split!r}"
+            )
+        object.__setattr__(self, "joint_split", tuple(float(w) for w in split))
+        if not isinstance(self.secure_rng, bool):
+            raise ConfigError(f"secure_rng must be a bool. Found {self.secure_rng!r}")
+        if not 0.0 < self.participation_rate <= 1.0:
+            raise ConfigError(
+                f"participation_rate must be in (0, 1]. Found {self.participation_rate!r}"
+            )
+        if not (math.isfinite(self.sampling_rate_grid) and 0.0 <= self.sampling_rate_grid < 1.0):
+            raise ConfigError(
+                f"sampling_rate_grid must be in [0, 1). Found {self.sampling_rate_grid!r}"
+            )
+
+    @property
+    def enabled(self) -> bool:
+        """True unless ``mode == "none"``."""
+        return self.mode != "none"
+
+    def check_delta(self, num_units: int) -> None:
+        """Refuse a delta that is not below ``1 / num_units``.
+
+        Parameters
+        ----------
+        num_units : int
+            Number of privacy units: records of the facility (``"sample"``) or facilities
+            (``"facility"``).  With delta >= 1/n a mechanism that publishes one random unit
+            in the clear would satisfy the definition.
+
+        Raises
+        ------
+        ConfigError
+            If ``num_units < 1`` or ``delta >= 1 / num_units``.
+        """
+        if isinstance(num_units, bool) or not isinstance(num_units, int) or num_units < 1:
+            raise ConfigError(f"num_units must be an int >= 1. Found {num_units!r}")
+        if not self.delta < 1.0 / num_units:
+            raise ConfigError(
+                f"delta must be < 1/n = {1.0 / num_units:.3g} for n = {num_units} privacy units. "
+                f"Found delta={self.delta!r}"
+            )
+
+
+@dataclass(frozen=True)
+class TierNoise:
+    """Resolved per-tier DP parameters: each noised tier's clip norm C_t and multiplier z_t.
+
+    Built by :func:`hierfedcea.privacy.calibration.plan_privacy`; used by the DP-SGD engine,
+    facility-level DP and the accountant.  Order is the order of ``tiers``.
+
+    Parameters
+    ----------
+    tiers : tuple of str
+        Tier names (``"global"``, ``"cluster"``, ``"local"``), each once.
+    clip_norms : tuple of float
+        C_t > 0, same order.
+    noise_multipliers : tuple of float
+        z_t >= 0, same order; the noise std of tier t is z_t C_t.
+    """
+
+    tiers: tuple[str, ...]
+    clip_norms: tuple[float, ...]
+    noise_multipliers: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        tiers = tuple(str(t) for t in self.tiers)
+        if not tiers or len(set(tiers)) != len(tiers):
+            raise ConfigError(f"tiers must be non-empty and distinct. Found {self.tiers!r}")
+        if len(self.clip_norms) != len(tiers) or len(self.noise_multipliers) != len(tiers):
+            raise ConfigError(
+                f"need one clip norm and one noise multiplier per tier {tiers}. Found "
+                f"clip_norms={self.clip_norms!r}, noise_multipliers={self.noise_multipliers!r}"
+            )
+        for tier, c, z in zip(tiers, self.clip_norms, self.noise_multipliers, strict=True):
+            _positive_finite(f"clip norm of tier {tier!r}", c)
+            _noise(f"noise multiplier of tier {tier!r}", z)
+        object.__setattr__(self, "tiers", tiers)
+        object.__setattr__(self, "clip_norms", tuple(float(c) for c in self.clip_norms))
+        object.__setattr__(
+            self, "noise_multipliers", tuple(float(z) for z in self.noise_multipliers)
+        )
+
+    def clip_norm(self, tier: str) -> float:
+        """C_t of ``tier``."""
+        return self.clip_norms[self._index(tier)]
+
+    def noise_multiplier(self, tier: str) -> float:
+        """z_t of ``tier``."""
+        return self.noise_multipliers[self._index(tier)]
+
+    def _index(self, tier: str) -> int:
+        try:
+            return self.tiers.index(str(getattr(tier, "value", tier)))
+        except ValueError:
+            raise ConfigError(f"tier {tier!r} is not noised here; noised: {self.tiers}") from None
+
+    @property
+    def joint_noise_multiplier(self) -> float:
+        """z_joint = (sum_t z_t^-2)^-1/2 of the joint mechanism (0 if any z_t is 0)."""
+        if any(z == 0.0 for z in self.noise_multipliers):
+            return 0.0
+        return float(sum(z**-2 for z in self.noise_multipliers) ** -0.5)
+
+    def to_dict(self) -> dict[str, dict[str, float]]:
+        """``{tier: {"clip_norm": C_t, "noise_multiplier": z_t}}`` (JSON-friendly)."""
+        return {
+            t: {"clip_norm": c, "noise_multiplier": z}
+            for t, c, z in zip(self.tiers, self.clip_norms, self.noise_multipliers, strict=True)
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, dict[str, float]]) -> TierNoise:
+        """Inverse of :meth:`to_dict`."""
+        tiers = tuple(data)
+        return cls(
+            tiers,
+            tuple(float(data[t]["clip_norm"]) for t in tiers),
+            tuple(float(data[t]["noise_multiplier"]) for t in tiers),
+        )
