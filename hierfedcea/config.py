@@ -25,6 +25,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, TypeVar, Union
 
+from hierfedcea.core.attacks import AttackConfig as CoreAttack
 from hierfedcea.core.params import HierFedCEAParams
 from hierfedcea.errors import ConfigError
 from hierfedcea.privacy.config import PrivacyConfig
@@ -66,7 +67,6 @@ NON_FEDERATED_METHODS: tuple[str, ...] = ("centralized", "current-tl")
 
 _HETEROGENEITY = ("iid", "low", "med", "high", "full")
 _TIER_MAPS = ("paper", "flat", "fedper")
-_ATTACKS = ("none", "sign-flip", "scale", "noise")
 
 
 def _require(ok: bool, message: str) -> None:
@@ -247,26 +247,30 @@ class AttackConfig:
     Parameters
     ----------
     kind : str
-        ``none``, ``sign-flip``, ``scale`` or ``noise``.
+        ``none``, ``sign-flip``, ``scale`` or ``gaussian`` (:data:`hierfedcea.core.ATTACKS`).
     fraction : float
-        Share of facilities that attack, in [0, 1).
-    scale : float
-        Factor of the ``scale`` attack, or std of the ``noise`` attack (in update units).
+        Share of facilities that attack, in [0, 1); which ones is drawn from the seed.
+    factor : float
+        Multiplier of the ``scale`` attack.
+    std : float
+        Standard deviation of the ``gaussian`` attack, in parameter units.
     """
 
     kind: str = "none"
     fraction: float = 0.0
-    scale: float = 10.0
+    factor: float = 10.0
+    std: float = 1.0
 
     def __post_init__(self) -> None:
-        _require(
-            self.kind in _ATTACKS, f"attack kind must be one of {_ATTACKS}. Found {self.kind!r}"
-        )
+        self.core()  # the core validates kind, factor and std
         _require(
             0.0 <= self.fraction < 1.0,
             f"attack fraction must be in [0, 1). Found {self.fraction!r}",
         )
-        _require(self.scale > 0, f"attack scale must be > 0. Found {self.scale!r}")
+
+    def core(self) -> CoreAttack:
+        """The core's description of the corruption."""
+        return CoreAttack(kind=self.kind, factor=self.factor, std=self.std)
 
 
 @dataclass(frozen=True)

@@ -199,14 +199,21 @@ class MultiplexRunner:
             )
         return replies
 
+    def _active(self, server_round: int) -> list[Job]:
+        return [
+            j for j in self.jobs if not j.failed and j.start_round <= server_round <= j.num_rounds
+        ]
+
     def _collect(
-        self, server_round: int, stage: str, build: Callable[[Job], Iterable[Message]]
+        self,
+        jobs: Sequence[Job],
+        server_round: int,
+        stage: str,
+        build: Callable[[Job], Iterable[Message]],
     ) -> tuple[dict[str, list[Message]], dict[str, list[Message]]]:
-        """Build each active job's messages, exchange them all, and split replies by job."""
+        """Build each job's messages, exchange them all, and split replies by job."""
         sent: dict[str, list[Message]] = {}
-        for job in self.jobs:
-            if job.failed or server_round < job.start_round or server_round > job.num_rounds:
-                continue
+        for job in jobs:
             try:
                 msgs = list(build(job))
             except Exception as err:  # one job's bug must not end the others
@@ -236,7 +243,7 @@ class MultiplexRunner:
                     r, job.arrays, job.config_record(r, job.train_config), self.grid
                 )
 
-            sent, replies = self._collect(server_round, "train", build)
+            sent, replies = self._collect(self._active(server_round), server_round, "train", build)
             elapsed = time.perf_counter() - t0
             for job in self.jobs:
                 if job.name in sent:
@@ -297,6 +304,7 @@ class MultiplexRunner:
     def _final_evaluation(self, max_round: int) -> None:
         final_round = max_round + 1
         sent, replies = self._collect(
+            [j for j in self.jobs if not j.failed],
             final_round,
             "evaluate",
             lambda job: job.strategy.configure_evaluate(

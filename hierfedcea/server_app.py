@@ -1,0 +1,124 @@
+"""The ServerApp that ``flwr run .`` loads: one or several jobs over the simulated fleet.
+
+It reads the run configuration (:func:`hierfedcea.config.from_run_config`), checks that
+the federation has exactly ``num-facilities`` SuperNodes, tunes the Grid's poll interval,
+builds one job per entry of ``jobs`` (or one job), runs them in lockstep with
+:class:`hierfedcea.engine.MultiplexRunner`, and writes per-round and final JSON under
+``output-dir``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from logging import INFO
+from pathlib import Path
+
+from flwr.app import Context
+from flwr.serverapp import Grid, ServerApp
+from flwr.supercore import log
+
+from hierfedcea.config import RunConfig, from_run_config, to_run_config
+from hierfedcea.engine import Job, MultiplexRunner
+from hierfedcea.errors import ConfigError
+from hierfedcea.progress import RoundPrinter
+from hierfedcea.results import JobRecorder, atomic_write_json
+from hierfedcea.strategies.registry import build_strategy
+
+__all__ = ["app", "job_name", "output_root", "run_jobs"]
+
+app = ServerApp()
+
+_NODE_WAIT_S = 60.0
+
+
+def job_name(cfg: RunConfig) -> str:
+    """Directory name of a job: ``<strategy>-<heterogeneity>-seed<seed>`` (+ suffixes)."""
+    name = f"{cfg.strategy.name}-{cfg.fleet.heterogeneity}-seed{cfg.seed}"
+    if cfg.attack.kind != "none":
+        name += f"-{cfg.attack.kind}{round(cfg.attack.fraction * 100)}"
+    return name
+
+
+def output_root(cfg: RunConfig) -> Path:
+    """Absolute output directory of the run (``outputs/run-<time>`` when not given)."""
+    if cfg.output_dir:
+        return Path(cfg.output_dir).expanduser().resolve()
+    return (Path.cwd() / "outputs" / time.strftime("run-%Y%m%d-%H%M%S")).resolve()
+
+
+def _wait_for_nodes(grid: Grid, expected: int) -> list[int]:
+    deadline = time.monotonic() + _NODE_WAIT_S
+    nodes = list(grid.get_node_ids())
+    while len(nodes) < expected and time.monotonic() < deadline:
+        time.sleep(0.2)
+        nodes = list(grid.get_node_ids())
+    if len(nodes) != expected:
+        raise ConfigError(
+            f"num-facilities is {expected} but the federation has {len(nodes)} SuperNodes; "
+            f'run with --federation-config "num-supernodes={expected}" or set '
+            f'--run-config "num-facilities={len(nodes)}"'
+        )
+    return nodes
+
+
+def run_jobs(grid: Grid, cfg: RunConfig, *, echo: bool = True) -> Path:
+    """Run every job of ``cfg`` over ``grid``; return the run's output directory."""
+    pull = getattr(grid, "pull_interval", None)
+    if pull is not None:
+        grid.pull_interval = cfg.engine.pull_interval  # type: ignore[attr-defined]
+    jobs_cfg = cfg.job_list()
+    for job_cfg in jobs_cfg:
+        if job_cfg.fleet.num_facilities != cfg.fleet.num_facilities:
+            raise ConfigError(
+                "every job must use the run's num-facilities "
+                f"({cfg.fleet.num_facilities}). Found {job_cfg.fleet.num_facilities}"
+            )
+    nodes = _wait_for_nodes(grid, cfg.fleet.num_facilities)
+    root = output_root(cfg)
+    root.mkdir(parents=True, exist_ok=True)
+    names = [job_name(c) for c in jobs_cfg]
+    if len(set(names)) != len(names):
+        names = [f"{n}-j{i}" for i, n in enumerate(names)]
+    jobs = []
+    for index, (name, job_cfg) in enumerate(zip(names, jobs_cfg, strict=True)):
+        strategy, initial = build_strategy(job_cfg, len(nodes))
+        recorder = JobRecorder(root / name if len(jobs_cfg) > 1 else root)
+        recorder.write_config({"run_config": to_run_config(job_cfg), "job": name, "index": index})
+        jobs.append(
+            Job(
+                name=name,
+                index=index,
+                strategy=strategy,
+                initial_arrays=initial,
+                num_rounds=job_cfg.num_server_rounds,
+                recorder=recorder,
+            )
+        )
+    log(INFO, "hierfedcea: %d job(s), %d facilities, writing to %s", len(jobs), len(nodes), root)
+    printer = RoundPrinter(echo=echo)
+    runner = MultiplexRunner(
+        grid,
+        jobs,
+        round_timeout=cfg.engine.round_timeout,
+        pull_interval=cfg.engine.pull_interval,
+        checkpoint_every=cfg.engine.checkpoint_every,
+        progress=printer,
+    )
+    t0 = time.perf_counter()
+    runner.run()
+    summary = {
+        "jobs": {j.name: {"failed": j.failed, "dir": str(j.recorder.directory)} for j in jobs},
+        "wall_seconds": time.perf_counter() - t0,
+    }
+    atomic_write_json(root / "run.json", summary)
+    printer.final(jobs)
+    if echo:
+        print(json.dumps({"output_dir": str(root), **summary}, default=str), flush=True)
+    return root
+
+
+@app.main()
+def main(grid: Grid, context: Context) -> None:
+    """Entry point of the ServerApp."""
+    run_jobs(grid, from_run_config(context.run_config))

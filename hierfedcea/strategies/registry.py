@@ -1,0 +1,81 @@
+"""Build the server-side strategy of each method from a :class:`~hierfedcea.config.RunConfig`.
+
+One builder per method in a registry (no if-chains on names). Flower's own strategies are
+used where they exist (FedAvg, FedProx, Krum, FedMedian, FedTrimmedAvg); FedPer and
+Per-FedAvg aggregate with Flower's FedAvg too — they differ on the facility side (what is
+kept local, how the model is adapted), see :mod:`hierfedcea.methods`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+from flwr.app import ArrayRecord
+from flwr.serverapp.strategy import FedAvg, FedMedian, FedProx, FedTrimmedAvg, Krum, Strategy
+
+from hierfedcea.clients.protocol import shared_record
+from hierfedcea.config import RunConfig
+from hierfedcea.errors import ConfigError
+from hierfedcea.methods import tier_map_for
+from hierfedcea.model import PIDMLP, state_arrays
+from hierfedcea.strategies.hierfedcea import HierFedCEA
+from hierfedcea.strategies.local import LocalOnly
+from hierfedcea.strategies.reference import PhysicsReference
+from hierfedcea.strategies.scaffold import Scaffold
+
+__all__ = ["STRATEGY_BUILDERS", "build_strategy", "initial_model"]
+
+Builder = Callable[[RunConfig, int], Strategy]
+
+
+def _flower_kwargs(num_nodes: int) -> dict[str, int | float]:
+    """Every node trains and evaluates every round; wait for the whole fleet."""
+    return {
+        "fraction_train": 1.0,
+        "fraction_evaluate": 1.0,
+        "min_train_nodes": num_nodes,
+        "min_evaluate_nodes": num_nodes,
+        "min_available_nodes": num_nodes,
+    }
+
+
+def _hierfedcea(cfg: RunConfig, num_nodes: int) -> Strategy:
+    params = cfg.strategy.hierfedcea_params(cfg.training.prox_mu)
+    reference = PhysicsReference.from_config(cfg, tier_map_for(cfg)) if params.trust else None
+    return HierFedCEA(
+        tier_map_for(cfg), reference=reference, params=params, min_available_nodes=num_nodes
+    )
+
+
+STRATEGY_BUILDERS: dict[str, Builder] = {
+    "hierfedcea": _hierfedcea,
+    "fedavg": lambda cfg, n: FedAvg(**_flower_kwargs(n)),  # type: ignore[arg-type]
+    "fedprox": lambda cfg, n: FedProx(proximal_mu=cfg.training.prox_mu, **_flower_kwargs(n)),  # type: ignore[arg-type]
+    "fedper": lambda cfg, n: FedAvg(**_flower_kwargs(n)),  # type: ignore[arg-type]
+    "perfedavg": lambda cfg, n: FedAvg(**_flower_kwargs(n)),  # type: ignore[arg-type]
+    "scaffold": lambda cfg, n: Scaffold(min_available_nodes=n),
+    "local": lambda cfg, n: LocalOnly(min_available_nodes=n),
+    "krum": lambda cfg, n: Krum(
+        num_malicious_nodes=cfg.strategy.krum_byzantine, **_flower_kwargs(n)
+    ),  # type: ignore[arg-type]
+    "fedmedian": lambda cfg, n: FedMedian(**_flower_kwargs(n)),  # type: ignore[arg-type]
+    "fedtrimmedavg": lambda cfg, n: FedTrimmedAvg(beta=cfg.strategy.trim_beta, **_flower_kwargs(n)),  # type: ignore[arg-type]
+}
+
+
+def initial_model(cfg: RunConfig) -> PIDMLP:
+    """The round-0 model of a run: seeded by the run's seed, identical for every method."""
+    return PIDMLP(torch.Generator().manual_seed(cfg.seed))
+
+
+def build_strategy(cfg: RunConfig, num_nodes: int) -> tuple[Strategy, ArrayRecord]:
+    """The strategy of ``cfg.strategy.name`` and its initial arrays (shared tiers only)."""
+    try:
+        builder = STRATEGY_BUILDERS[cfg.strategy.name]
+    except KeyError:
+        raise ConfigError(
+            f"{cfg.strategy.name!r} is not a federated strategy; known: {sorted(STRATEGY_BUILDERS)}"
+        ) from None
+    arrays = state_arrays(initial_model(cfg))
+    return builder(cfg, num_nodes), shared_record(arrays, tier_map_for(cfg))

@@ -1,0 +1,130 @@
+"""The multiplexed runner: several jobs in lockstep over one Grid, faults kept local."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+import pytest
+from flwr.app import ArrayRecord, ConfigRecord, Context, Message, MetricRecord, RecordDict
+from flwr.serverapp.strategy import FedAvg
+
+from hierfedcea.clients.protocol import facility_record
+from hierfedcea.engine import Job, MultiplexRunner
+from hierfedcea.inprocess import InProcessGrid
+from hierfedcea.results import JobRecorder, read_final, read_rounds
+from hierfedcea.strategies.records import arrays_to_record, record_to_arrays
+
+
+def echo_client(msg: Message, context: Context) -> Message:
+    """Adds (job index + 1) to every array; reports an 'eval.rmse_vpd_kpa' that falls."""
+    config = msg.content["config"]
+    job = int(config["job-index"])
+    rnd = int(config["server-round"])
+    arrays = {k: v + (job + 1) for k, v in record_to_arrays(msg.content["arrays"]).items()}
+    content = RecordDict(
+        {
+            "arrays": arrays_to_record(arrays),
+            "metrics": MetricRecord(
+                {"num-examples": 10.0, "eval.rmse_vpd_kpa": 1.0 / rnd + 0.01 * context.node_id}
+            ),
+            "facility": facility_record(f"F{context.node_id:02d}", "leafy greens"),
+        }
+    )
+    return Message(content, reply_to=msg)
+
+
+class Exploding(FedAvg):
+    def aggregate_train(
+        self, server_round: int, replies: Iterable[Message]
+    ) -> tuple[ArrayRecord | None, MetricRecord | None]:
+        if server_round == 2:
+            raise RuntimeError("boom")
+        return super().aggregate_train(server_round, replies)
+
+
+def make_job(tmp_path, name: str, index: int, strategy: FedAvg, rounds: int) -> Job:
+    return Job(
+        name=name,
+        index=index,
+        strategy=strategy,
+        initial_arrays=arrays_to_record({"global/w": np.zeros(3, dtype=np.float32)}),
+        num_rounds=rounds,
+        recorder=JobRecorder(tmp_path / name),
+    )
+
+
+def test_jobs_run_in_lockstep_and_write_their_outputs(tmp_path):
+    grid = InProcessGrid(echo_client, num_nodes=4)
+    jobs = [
+        make_job(tmp_path, "a", 0, FedAvg(min_available_nodes=4), rounds=3),
+        make_job(tmp_path, "b", 1, FedAvg(min_available_nodes=4), rounds=2),
+    ]
+    seen: list[tuple[int, int]] = []
+    MultiplexRunner(grid, jobs, progress=lambda r, m, js, s: seen.append((r, m))).run()
+    assert seen == [(1, 3), (2, 3), (3, 3)]
+    # each job's model moved by its own increment only: (index + 1) per round
+    np.testing.assert_allclose(record_to_arrays(jobs[0].arrays)["global/w"], [3.0, 3.0, 3.0])
+    np.testing.assert_allclose(record_to_arrays(jobs[1].arrays)["global/w"], [4.0, 4.0, 4.0])
+    rounds = read_rounds(tmp_path / "a")
+    assert [r["round"] for r in rounds] == [1, 2, 3]
+    assert rounds[0]["eval_model_round"] == 0
+    assert set(rounds[0]["facilities"]) == {"F01", "F02", "F03", "F04"}
+    fleet = rounds[2]["fleet_eval"]
+    values = [1.0 / 3 + 0.01 * n for n in (1, 2, 3, 4)]
+    assert fleet["rmse_vpd_kpa.mean"] == pytest.approx(np.mean(values))
+    assert fleet["rmse_vpd_kpa.max"] == pytest.approx(max(values))
+    assert all(b > 0 for b in rounds[0]["bytes_up"].values())
+    assert len(read_rounds(tmp_path / "b")) == 2
+    final = read_final(tmp_path / "a")
+    assert set(final["facilities"]) == {"F01", "F02", "F03", "F04"}
+    # one exchange per round carries both jobs' messages
+    per_round = [m for m in grid.pushed if m.metadata.message_type == "train"]
+    assert len(per_round) == 4 * 3 + 4 * 2
+
+
+def test_a_failing_job_is_recorded_and_the_others_finish(tmp_path):
+    grid = InProcessGrid(echo_client, num_nodes=3)
+    jobs = [
+        make_job(tmp_path, "ok", 0, FedAvg(min_available_nodes=3), rounds=3),
+        make_job(tmp_path, "bad", 1, Exploding(min_available_nodes=3), rounds=3),
+    ]
+    MultiplexRunner(grid, jobs).run()
+    assert jobs[1].failed is not None and "boom" in jobs[1].failed
+    assert jobs[0].failed is None
+    assert len(read_rounds(tmp_path / "ok")) == 3
+    assert "failed" in read_final(tmp_path / "bad")
+    assert len(read_rounds(tmp_path / "bad")) == 1
+
+
+def test_replies_lost_in_transit_do_not_stall_the_round(tmp_path):
+    grid = InProcessGrid(echo_client, num_nodes=4, tamper=lambda n, r: None if n == 2 else r)
+    job = make_job(tmp_path, "a", 0, FedAvg(min_available_nodes=4), rounds=2)
+    MultiplexRunner(grid, [job], round_timeout=0.2, pull_interval=0.01).run()
+    rounds = read_rounds(tmp_path / "a")
+    assert [r["replies"] for r in rounds] == [3, 3]
+    assert [r["messages_sent"] for r in rounds] == [4, 4]
+
+
+def test_inactive_nodes_get_no_messages(tmp_path):
+    grid = InProcessGrid(echo_client, num_nodes=4)
+    job = make_job(tmp_path, "a", 0, FedAvg(min_available_nodes=4, min_train_nodes=1), rounds=3)
+    job.active_nodes = lambda r: {1, 2, 3} if r < 3 else None
+    MultiplexRunner(grid, [job]).run()
+    rounds = read_rounds(tmp_path / "a")
+    assert [sorted(r["facilities"]) for r in rounds][0] == ["F01", "F02", "F03"]
+    assert sorted(rounds[2]["facilities"]) == ["F01", "F02", "F03", "F04"]
+
+
+def test_job_names_must_be_unique(tmp_path):
+    grid = InProcessGrid(echo_client, num_nodes=2)
+    jobs = [make_job(tmp_path, "a", 0, FedAvg(), 1), make_job(tmp_path, "a", 1, FedAvg(), 1)]
+    with pytest.raises(ValueError, match="unique"):
+        MultiplexRunner(grid, jobs)
+
+
+def test_config_record_carries_the_job():
+    job = Job("n", 3, FedAvg(), ArrayRecord(), 1, recorder=None)  # type: ignore[arg-type]
+    record = job.config_record(5, {"x": 1})
+    assert dict(record) == {"job-index": 3, "job-name": "n", "server-round": 5, "x": 1}
+    assert isinstance(record, ConfigRecord)
