@@ -1,0 +1,44 @@
+"""Data helpers for local training: checked tensors, predictions and the validation loss."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from torch import nn
+
+from hierfedcea.errors import ConfigError
+
+__all__ = ["ArrayLike", "as_matrix", "mse", "predict"]
+
+#: A 2-D float array (numpy or torch), e.g. scaled features (n, 7) or gains (n, 3).
+ArrayLike = NDArray[np.floating] | torch.Tensor
+
+
+def as_matrix(a: ArrayLike, dtype: torch.dtype, name: str) -> torch.Tensor:
+    """``a`` as a 2-D tensor of ``dtype`` (no copy when possible); refuse NaN/Inf."""
+    t = a if isinstance(a, torch.Tensor) else torch.from_numpy(np.asarray(a))
+    if t.ndim != 2:
+        raise ConfigError(f"{name} must be 2-D (n, features). Found shape {tuple(t.shape)}")
+    if not bool(torch.isfinite(t).all()):
+        raise ConfigError(f"{name} contains NaN or Inf")
+    return t.to(dtype)
+
+
+@torch.no_grad()
+def predict(model: nn.Module, X: ArrayLike) -> NDArray[np.float32]:
+    """Model outputs (scaled gains) for scaled features ``X`` (n, 7), float32 numpy."""
+    dtype = next(model.parameters()).dtype
+    out = model(as_matrix(X, dtype, "X"))
+    return np.asarray(out.detach().cpu().numpy(), dtype=np.float32)
+
+
+@torch.no_grad()
+def mse(model: nn.Module, X: ArrayLike, Y: ArrayLike) -> float:
+    """Mean squared error of ``model`` on ``(X, Y)`` (scaled gains), e.g. a validation loss."""
+    dtype = next(model.parameters()).dtype
+    y = as_matrix(Y, dtype, "Y")
+    out = model(as_matrix(X, dtype, "X"))
+    if out.shape != y.shape:
+        raise ConfigError(f"model outputs {tuple(out.shape)} but Y is {tuple(y.shape)}")
+    return float((out - y).square().mean())

@@ -1,0 +1,456 @@
+"""One facility's local round: E minibatch SGD steps with a proximal term, private or not.
+
+Each step (Algorithm 1, lines 5-9) draws a batch, computes the gradient of the mean
+squared error on the scaled gains, adds the proximal gradient mu (theta - theta_ref) on
+the shared tiers (FedProx; the local tier has no reference) and takes an SGD step:
+
+``privacy=None`` / ``"none"`` / ``"facility"``
+    plain gradient ``sum_i grad l_i / B``; in ``"facility"`` mode the round's update of
+    each shared tier is then clipped and noised (:mod:`hierfedcea.privacy.facility`);
+``"sample"``
+    tiered DP-SGD (:class:`~hierfedcea.privacy.dpsgd.TieredDPSGD`) on Poisson batches of
+    rate q = B / n.  The proximal gradient is added *after* clipping and noise: it depends
+    only on theta and theta_ref, not on the data, so it is post-processing (Algorithm 1
+    clips it with the data gradient, which only costs signal).
+
+Batches are Poisson samples of expected size B in every mode by default (divisor B), so a
+private and a non-private run differ only by clipping and noise; ``sampling="uniform"``
+(fixed-size batches without replacement) is available when no record-level DP is used.
+
+:class:`LocalTrainer` wraps a model once (hooks, parameter order, masks) and is reused for
+every facility a process serves: load the facility's parameters, call :meth:`~LocalTrainer.train`.
+:func:`local_train` is the one-call form; it caches a trainer per model and settings.
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from hierfedcea.errors import ConfigError
+from hierfedcea.model import load_arrays
+from hierfedcea.privacy.accounting import PrivacySpend, account
+from hierfedcea.privacy.calibration import PrivacyPlan, resolve_plan
+from hierfedcea.privacy.config import ACCOUNTANTS, PrivacyConfig
+from hierfedcea.privacy.dpsgd import PerExampleLoss, TieredDPSGD, mse_per_example
+from hierfedcea.privacy.facility import privatize_update
+from hierfedcea.privacy.ledger import PrivacyLedger
+from hierfedcea.privacy.noise import RandomSource, make_random_source, poisson_indices
+from hierfedcea.tiers import SHARED_TIERS, Tier, TierMap
+from hierfedcea.training.data import ArrayLike, as_matrix
+
+__all__ = [
+    "LocalTrainResult",
+    "LocalTrainer",
+    "local_train",
+]
+
+
+@dataclass(frozen=True)
+class LocalTrainResult:
+    """Outcome of one local round.
+
+    Parameters
+    ----------
+    steps : int
+        SGD steps taken.
+    examples_seen : int
+        Sum of the drawn batch sizes.
+    mean_loss : float
+        Mean per-example training loss over the drawn batches, before each step (NaN if no
+        example was drawn).  Computed from the data without noise: not private.
+    batch_sizes : tuple of int
+        Drawn size of each batch.
+    sampling_rate : float
+        q = min(1, B / n) (Poisson) or B / n (uniform).
+    ledger : PrivacyLedger or None
+        The facility's updated ledger (store it; pass it to the next round).
+    spend : PrivacySpend or None
+        Epsilons over the ledger (joint first) if accounting was requested.
+    update_norms : dict of str to float
+        ``"facility"`` mode: each tier's update norm before clipping (not private).
+    """
+
+    steps: int
+    examples_seen: int
+    mean_loss: float
+    batch_sizes: tuple[int, ...]
+    sampling_rate: float
+    ledger: PrivacyLedger | None = None
+    spend: PrivacySpend | None = None
+    update_norms: dict[str, float] = field(default_factory=dict)
+
+
+class LocalTrainer:
+    """Reusable local trainer for one model: wraps it once, then trains many rounds.
+
+    Parameters
+    ----------
+    model : nn.Module
+        The model to train in place (e.g. :class:`hierfedcea.model.PIDMLP`).
+    tier_map : TierMap
+        Parameter name -> tier; must cover the model.
+    privacy : PrivacyPlan, PrivacyConfig or None
+        The resolved privacy setting (a config is accepted if it sets every needed noise
+        multiplier).  None: no DP.
+    batch_size : int
+        Expected batch size B (paper: 64).
+    lr : float
+        SGD learning rate (paper: 0.01).
+    prox_mu : float
+        Proximal weight mu >= 0 on the shared tiers (paper: 0.01).
+    sampling : {"poisson", "uniform"}
+        Batch sampling; record-level DP requires ``"poisson"``.
+    loss_fn : callable
+        Per-example loss, default MSE over the outputs.
+    accountants : sequence of {"rdp", "pld"}
+        Accountants run after each round (default both).
+    """
+
+    def __init__(
+        self,
+        model: nn.Module,
+        tier_map: TierMap,
+        *,
+        privacy: PrivacyPlan | PrivacyConfig | None = None,
+        batch_size: int = 64,
+        lr: float = 0.01,
+        prox_mu: float = 0.01,
+        sampling: str = "poisson",
+        loss_fn: PerExampleLoss = mse_per_example,
+        accountants: Sequence[str] = ACCOUNTANTS,
+    ) -> None:
+        named = dict(model.named_parameters())
+        tier_map.check_covers(named)
+        if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+            raise ConfigError(f"batch_size must be an int >= 1. Found {batch_size!r}")
+        if not (math.isfinite(lr) and lr > 0):
+            raise ConfigError(f"lr must be finite and > 0. Found {lr!r}")
+        if not (math.isfinite(prox_mu) and prox_mu >= 0):
+            raise ConfigError(f"prox_mu must be finite and >= 0. Found {prox_mu!r}")
+        if sampling not in ("poisson", "uniform"):
+            raise ConfigError(f"sampling must be 'poisson' or 'uniform'. Found {sampling!r}")
+        self.plan = resolve_plan(privacy, tier_map)
+        self.mode = self.plan.mode if self.plan is not None else "none"
+        if self.mode == "sample" and sampling != "poisson":
+            raise ConfigError(f"record-level DP needs Poisson sampling. Found {sampling!r}")
+        if any(a not in ACCOUNTANTS for a in accountants):
+            raise ConfigError(f"accountants must be among {ACCOUNTANTS}. Found {accountants!r}")
+        self.model, self.tier_map = model, tier_map
+        self.batch_size, self.lr, self.prox_mu = batch_size, float(lr), float(prox_mu)
+        self.sampling, self.loss_fn, self.accountants = sampling, loss_fn, tuple(accountants)
+        noise = self.plan.noise if self.plan is not None else None
+        self.dp: TieredDPSGD | None = None
+        if self.mode == "sample" and noise is not None:
+            self.dp = TieredDPSGD(model, tier_map, noise, loss_fn=loss_fn)
+            self.names = list(self.dp.names)
+        else:
+            self.names = [n for t in Tier for n in tier_map.names(t)]
+        self.params = [named[n] for n in self.names]
+        self.frozen = [n for n in tier_map if n not in self.names]
+        self.local_names = list(tier_map.names(Tier.LOCAL))
+        self._shapes = [p.shape for p in self.params]
+        self._sizes = [p.numel() for p in self.params]
+        shared = {n for t in SHARED_TIERS for n in tier_map.names(t)}
+        mask = [
+            float(n in shared)
+            for n, k in zip(self.names, self._sizes, strict=True)
+            for _ in range(k)
+        ]
+        self._shared_mask = torch.tensor(mask, dtype=self.params[0].dtype)
+        self._shared_names = [n for n in self.names if n in shared]
+
+    # ------------------------------------------------------------------ parameters
+    def load(self, arrays: Mapping[str, Any]) -> None:
+        """Copy ``arrays`` (name -> array, a subset is fine) into the model."""
+        load_arrays(self.model, arrays)
+
+    def _flat(self, params: Sequence[torch.Tensor]) -> torch.Tensor:
+        return torch.cat([p.detach().reshape(-1) for p in params])
+
+    def _reference(self, prox_ref: Mapping[str, Any] | None) -> torch.Tensor:
+        if prox_ref is None:
+            return self._flat(self.params).clone()
+        named = dict(zip(self.names, self.params, strict=True))
+        missing = [n for n in self._shared_names if n not in prox_ref]
+        if missing:
+            raise ConfigError(f"prox_ref lacks shared parameters {missing}")
+        parts = []
+        for name in self.names:
+            p = named[name]
+            ref = prox_ref.get(name, p.detach()) if name in self._shared_names else p.detach()
+            t = torch.as_tensor(np.asarray(ref) if not isinstance(ref, torch.Tensor) else ref)
+            if tuple(t.shape) != tuple(p.shape):
+                raise ConfigError(
+                    f"prox_ref[{name!r}] has shape {tuple(t.shape)}, expected {tuple(p.shape)}"
+                )
+            parts.append(t.to(p.dtype).reshape(-1))
+        return torch.cat(parts)
+
+    @torch.no_grad()
+    def _apply(
+        self, params: Sequence[nn.Parameter], grad: torch.Tensor, sizes: Sequence[int]
+    ) -> None:
+        steps = [
+            g.view(p.shape) for g, p in zip(torch.split(grad, list(sizes)), params, strict=True)
+        ]
+        torch._foreach_add_(list(params), steps, alpha=-self.lr)
+
+    # ------------------------------------------------------------------ sampling
+    def _batch(
+        self, source: RandomSource, gen: torch.Generator | None, n: int, q: float
+    ) -> torch.Tensor:
+        if self.sampling == "poisson":
+            return poisson_indices(source, n, q)
+        return torch.randperm(n, generator=gen)[: self.batch_size]
+
+    # ------------------------------------------------------------------ rounds
+    def train(
+        self,
+        X: ArrayLike,
+        Y: ArrayLike,
+        *,
+        steps: int = 5,
+        prox_ref: Mapping[str, Any] | None = None,
+        generator: torch.Generator | None = None,
+        ledger: PrivacyLedger | None = None,
+        account_spend: bool = True,
+        server_round: int = 0,
+    ) -> LocalTrainResult:
+        """Run one local round of ``steps`` SGD steps on ``(X, Y)`` in place.
+
+        Parameters
+        ----------
+        X, Y : array or tensor
+            Scaled features (n, 7) and scaled gains (n, 3), float32.
+        steps : int
+            E (paper: 5).
+        prox_ref : mapping, optional
+            theta^(t) for the proximal term: the parameters received this round (shared
+            tiers).  Default: the model's parameters at the start of the call.  In
+            ``"facility"`` mode it is also the reference the update is measured from.
+        generator : torch.Generator, optional
+            Seeded source of sampling and noise (must be None with ``secure_rng``).
+        ledger : PrivacyLedger, optional
+            The facility's ledger so far (DP modes); a new one if None.
+        account_spend : bool
+            Compute the epsilons over the updated ledger.
+        server_round : int
+            Server round number; needed in ``"facility"`` mode with participation < 1.
+        """
+        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
+            raise ConfigError(f"steps must be an int >= 0. Found {steps!r}")
+        dtype = self.params[0].dtype
+        x, y = as_matrix(X, dtype, "X"), as_matrix(Y, dtype, "Y")
+        n = int(x.shape[0])
+        if y.shape[0] != n:
+            raise ConfigError(f"X and Y have {n} and {y.shape[0]} rows")
+        if n == 0:
+            raise ConfigError("no training examples (n = 0)")
+        plan = self.plan
+        ledger = self._check_ledger(ledger)
+        if self.mode == "sample" and plan is not None:
+            plan.config.check_delta(n)
+        secure = bool(plan is not None and plan.config.secure_rng)
+        source = make_random_source(secure=secure, generator=generator)
+        gen = generator if generator is not None else getattr(source, "generator", None)
+        q = min(1.0, self.batch_size / n)
+        divisor = q * n
+        ref = self._reference(prox_ref)
+        mu_mask = self._shared_mask * self.prox_mu
+        loss_total = torch.zeros((), dtype=dtype)
+        sizes: list[int] = []
+        for _ in range(steps):
+            idx = self._batch(source, gen, n, q)
+            xb, yb = x.index_select(0, idx), y.index_select(0, idx)
+            if self.dp is not None:
+                grad, losses = self.dp.gradient(xb, yb, source, divisor)
+            else:
+                losses = self.loss_fn(self.model(xb), yb)
+                grads = torch.autograd.grad(losses.sum() / divisor, self.params)
+                grad = torch.cat([g.reshape(-1) for g in grads])
+                losses = losses.detach()
+            if self.prox_mu:
+                grad = grad + mu_mask * (self._flat(self.params) - ref)
+            self._apply(self.params, grad, self._sizes)
+            loss_total += losses.sum()
+            sizes.append(int(idx.numel()))
+        norms: dict[str, float] = {}
+        if self.mode == "facility" and plan is not None and plan.noise is not None:
+            norms = self._release(prox_ref, ref, source)
+        seen = sum(sizes)
+        if ledger is not None and plan is not None:
+            ledger = self._record(ledger, q, steps, server_round)
+        spend = self._account(ledger) if account_spend else None
+        return LocalTrainResult(
+            steps=steps,
+            examples_seen=seen,
+            mean_loss=float(loss_total) / seen if seen else math.nan,
+            batch_sizes=tuple(sizes),
+            sampling_rate=q,
+            ledger=ledger,
+            spend=spend,
+            update_norms=norms,
+        )
+
+    def _check_ledger(self, ledger: PrivacyLedger | None) -> PrivacyLedger | None:
+        plan = self.plan
+        if plan is None or plan.noise is None:
+            return None
+        if ledger is None:
+            return plan.new_ledger()
+        if ledger.mode != plan.mode or ledger.noise != plan.noise:
+            raise ConfigError(
+                f"ledger ({ledger.mode}, {ledger.noise}) does not match the trainer's privacy "
+                f"plan ({plan.mode}, {plan.noise})"
+            )
+        if ledger.closed:
+            raise ConfigError(
+                "this facility's ledger is closed: its local tier was trained after its last "
+                "release, so it may not release again"
+            )
+        return ledger
+
+    def _record(
+        self, ledger: PrivacyLedger, q: float, steps: int, server_round: int
+    ) -> PrivacyLedger:
+        assert self.plan is not None
+        if self.mode == "sample":
+            return ledger.record(q, steps, server_round=server_round)
+        p = self.plan.config.participation_rate
+        if p == 1.0:
+            return ledger.record(1.0, 1, server_round=server_round)
+        if server_round <= ledger.last_round:
+            raise ConfigError(
+                "facility-level DP with participation_rate < 1 counts every server round: pass "
+                f"server_round > {ledger.last_round}. Found server_round={server_round!r}"
+            )
+        return ledger.record(p, server_round - ledger.last_round, server_round=server_round)
+
+    def _account(self, ledger: PrivacyLedger | None) -> PrivacySpend | None:
+        if ledger is None or self.plan is None:
+            return None
+        cfg = self.plan.config
+        return account(
+            ledger,
+            delta=cfg.delta,
+            accountants=self.accountants,
+            sampling_rate_grid=cfg.sampling_rate_grid,
+        )
+
+    @torch.no_grad()
+    def _release(
+        self, prox_ref: Mapping[str, Any] | None, ref: torch.Tensor, source: RandomSource
+    ) -> dict[str, float]:
+        assert self.plan is not None
+        assert self.plan.noise is not None
+        named = dict(self.model.named_parameters())
+        refs = dict(zip(self.names, torch.split(ref, self._sizes), strict=True))
+        reference = {n: refs[n].view(named[n].shape) for n in self.names}
+        release = privatize_update(
+            named, reference, tier_map=self.tier_map, noise=self.plan.noise, source=source
+        )
+        for name, value in release.params.items():
+            named[name].copy_(value)
+        return release.update_norms
+
+    def personalize(
+        self,
+        X: ArrayLike,
+        Y: ArrayLike,
+        *,
+        steps: int,
+        generator: torch.Generator | None = None,
+        ledger: PrivacyLedger | None = None,
+    ) -> LocalTrainResult:
+        """Train only the local tier, without noise, after the facility's last release.
+
+        Only for ``local_tier="after_release"`` in ``"sample"`` mode.  The returned ledger is
+        closed: any later :meth:`train` with it is refused, because the local tier is now
+        data-dependent state that later releases would leak.
+        """
+        plan = self.plan
+        if plan is None or plan.mode != "sample" or plan.config.local_tier != "after_release":
+            raise ConfigError(
+                "personalize() is for sample-level DP with local_tier='after_release'. Found "
+                f"mode={self.mode!r}, local_tier="
+                f"{plan.config.local_tier if plan is not None else None!r}"
+            )
+        ledger = self._check_ledger(ledger)
+        assert ledger is not None
+        named = dict(self.model.named_parameters())
+        params = [named[n] for n in self.local_names]
+        if not params:
+            raise ConfigError("the tier map has no local tier to personalize")
+        dtype = params[0].dtype
+        x, y = as_matrix(X, dtype, "X"), as_matrix(Y, dtype, "Y")
+        n = int(x.shape[0])
+        gen = generator if generator is not None else torch.Generator()
+        if generator is None:
+            gen.seed()
+        source = make_random_source(secure=False, generator=gen)
+        q = min(1.0, self.batch_size / n)
+        sizes_p = [p.numel() for p in params]
+        loss_total, sizes = 0.0, []
+        for _ in range(steps):
+            idx = poisson_indices(source, n, q)
+            losses = self.loss_fn(self.model(x.index_select(0, idx)), y.index_select(0, idx))
+            grads = torch.autograd.grad(losses.sum() / (q * n), params)
+            self._apply(params, torch.cat([g.reshape(-1) for g in grads]), sizes_p)
+            loss_total += float(losses.detach().sum())
+            sizes.append(int(idx.numel()))
+        seen = sum(sizes)
+        closed = ledger.close()
+        return LocalTrainResult(
+            steps=steps,
+            examples_seen=seen,
+            mean_loss=loss_total / seen if seen else math.nan,
+            batch_sizes=tuple(sizes),
+            sampling_rate=q,
+            ledger=closed,
+            spend=self._account(closed),
+        )
+
+
+# ---------------------------------------------------------------------------- one-call form
+_CACHE: weakref.WeakKeyDictionary[nn.Module, dict[tuple[Any, ...], LocalTrainer]] = (
+    weakref.WeakKeyDictionary()
+)
+
+
+def local_train(
+    model: nn.Module,
+    X: ArrayLike,
+    Y: ArrayLike,
+    *,
+    tier_map: TierMap,
+    steps: int = 5,
+    batch_size: int = 64,
+    lr: float = 0.01,
+    prox_mu: float = 0.01,
+    prox_ref: Mapping[str, Any] | None = None,
+    privacy: PrivacyPlan | PrivacyConfig | None = None,
+    generator: torch.Generator | None = None,
+    ledger: PrivacyLedger | None = None,
+) -> LocalTrainResult:
+    """One facility's local round on ``model`` in place; see :meth:`LocalTrainer.train`.
+
+    The trainer built for ``model`` and these settings is cached (weakly, per model), so
+    repeated calls pay no setup.
+    """
+    key = (tier_map, privacy, batch_size, float(lr), float(prox_mu))
+    per_model = _CACHE.setdefault(model, {})
+    trainer = per_model.get(key)
+    if trainer is None:
+        trainer = LocalTrainer(
+            model, tier_map, privacy=privacy, batch_size=batch_size, lr=lr, prox_mu=prox_mu
+        )
+        per_model[key] = trainer
+    return trainer.train(X, Y, steps=steps, prox_ref=prox_ref, generator=generator, ledger=ledger)
