@@ -7,5 +7,5 @@ clip_cluster: 1.0
 clip_local: 1.0
 target_epsilon_global: 8.0
 target_epsilon_cluster: 4.0
-target_epsilon_local: 8.0
+target_epsilon_local: 1.0
 local_tier: noised

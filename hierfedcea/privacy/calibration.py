@@ -185,9 +185,8 @@ class PrivacyPlan:
     def planned_spend(self, rounds: int | None = None) -> PrivacySpend:
         """Epsilons after ``rounds`` (default: all planned rounds) at the planned rate."""
         ledger = self.new_ledger()
-        r = self.rounds if rounds is None else rounds
-        if r:
-            ledger = ledger.record(self.sampling_rate, r * self.steps_per_round)
+        for _ in range(self.rounds if rounds is None else rounds):
+            ledger = ledger.record(self.sampling_rate, self.steps_per_round)
         return account(
             ledger, delta=self.config.delta, sampling_rate_grid=self.config.sampling_rate_grid
         )

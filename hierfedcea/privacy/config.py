@@ -103,8 +103,12 @@ class PrivacyConfig:
         Noise multipliers z_t (>= 0; noise std z_t C_t).  ``None``: calibrate from a target.
     target_epsilon_global, target_epsilon_cluster, target_epsilon_local : float
         Per-tier epsilon targets (> 0) at ``delta`` over the planned rounds, each tier's
-        noise on its own.  Defaults 8 / 4 (paper Table I) and 8 for a noised local tier.
-        They are *not* a joint guarantee: see :mod:`hierfedcea.privacy.accounting`.
+        noise on its own.  Defaults 8 / 4 (paper Table I).  They are *not* a joint
+        guarantee: see :mod:`hierfedcea.privacy.accounting`.  The local tier is never
+        released, so its target is not a release budget but a bound on what its hidden,
+        noised training adds to the joint epsilon: the default 1 adds ~20 % (sample level,
+        100 rounds: joint RDP 17.3 with the local tier frozen, 21.2 with it noised at 1,
+        36.0 at 8).
     target_epsilon_joint : float or None
         If set, calibrate the joint mechanism (all noised tiers together) to this epsilon
         and split it over the tiers by ``joint_split``; every ``noise_*`` must be ``None``.
@@ -141,7 +145,7 @@ class PrivacyConfig:
     noise_local: float | None = None
     target_epsilon_global: float = 8.0
     target_epsilon_cluster: float = 4.0
-    target_epsilon_local: float = 8.0
+    target_epsilon_local: float = 1.0
     target_epsilon_joint: float | None = None
     joint_split: tuple[float, ...] = (1.0, 1.0, 1.0)
     accountant: str = "rdp"

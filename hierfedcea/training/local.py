@@ -164,7 +164,7 @@ class LocalTrainer:
             for n, k in zip(self.names, self._sizes, strict=True)
             for _ in range(k)
         ]
-        self._shared_mask = torch.tensor(mask, dtype=self.params[0].dtype)
+        self._prox_mask = torch.tensor(mask, dtype=self.params[0].dtype) * self.prox_mu
         self._shared_names = [n for n in self.names if n in shared]
 
     # ------------------------------------------------------------------ parameters
@@ -175,7 +175,12 @@ class LocalTrainer:
     def _flat(self, params: Sequence[torch.Tensor]) -> torch.Tensor:
         return torch.cat([p.detach().reshape(-1) for p in params])
 
-    def _reference(self, prox_ref: Mapping[str, Any] | None) -> torch.Tensor:
+    def reference(self, prox_ref: Mapping[str, Any] | None) -> torch.Tensor:
+        """theta_ref of the trained parameters as one vector (trainer order).
+
+        ``prox_ref`` gives the shared tiers (other entries are ignored); the local tier and a
+        missing ``prox_ref`` take the model's current values.
+        """
         if prox_ref is None:
             return self._flat(self.params).clone()
         named = dict(zip(self.names, self.params, strict=True))
@@ -202,6 +207,39 @@ class LocalTrainer:
             g.view(p.shape) for g, p in zip(torch.split(grad, list(sizes)), params, strict=True)
         ]
         torch._foreach_add_(list(params), steps, alpha=-self.lr)
+
+    def step(
+        self,
+        x: torch.Tensor,
+        y: torch.Tensor,
+        source: RandomSource,
+        expected_batch_size: float,
+        reference: torch.Tensor,
+    ) -> torch.Tensor:
+        """One SGD step on the batch ``(x, y)``; returns the per-example losses (detached).
+
+        Parameters
+        ----------
+        x, y : torch.Tensor
+            The drawn batch (already sampled).
+        source : RandomSource
+            Noise source (DP-SGD).
+        expected_batch_size : float
+            B = q n, the gradient's divisor.
+        reference : torch.Tensor
+            theta_ref from :meth:`reference` for the proximal term.
+        """
+        if self.dp is not None:
+            grad, losses = self.dp.gradient(x, y, source, expected_batch_size)
+        else:
+            losses = self.loss_fn(self.model(x), y)
+            grads = torch.autograd.grad(losses.sum() / expected_batch_size, self.params)
+            grad = torch.cat([g.reshape(-1) for g in grads])
+            losses = losses.detach()
+        if self.prox_mu:
+            grad = grad + self._prox_mask * (self._flat(self.params) - reference)
+        self._apply(self.params, grad, self._sizes)
+        return losses
 
     # ------------------------------------------------------------------ sampling
     def _batch(
@@ -263,28 +301,17 @@ class LocalTrainer:
         gen = generator if generator is not None else getattr(source, "generator", None)
         q = min(1.0, self.batch_size / n)
         divisor = q * n
-        ref = self._reference(prox_ref)
-        mu_mask = self._shared_mask * self.prox_mu
+        ref = self.reference(prox_ref)
         loss_total = torch.zeros((), dtype=dtype)
         sizes: list[int] = []
         for _ in range(steps):
             idx = self._batch(source, gen, n, q)
-            xb, yb = x.index_select(0, idx), y.index_select(0, idx)
-            if self.dp is not None:
-                grad, losses = self.dp.gradient(xb, yb, source, divisor)
-            else:
-                losses = self.loss_fn(self.model(xb), yb)
-                grads = torch.autograd.grad(losses.sum() / divisor, self.params)
-                grad = torch.cat([g.reshape(-1) for g in grads])
-                losses = losses.detach()
-            if self.prox_mu:
-                grad = grad + mu_mask * (self._flat(self.params) - ref)
-            self._apply(self.params, grad, self._sizes)
+            losses = self.step(x.index_select(0, idx), y.index_select(0, idx), source, divisor, ref)
             loss_total += losses.sum()
             sizes.append(int(idx.numel()))
         norms: dict[str, float] = {}
         if self.mode == "facility" and plan is not None and plan.noise is not None:
-            norms = self._release(prox_ref, ref, source)
+            norms = self._release(ref, source)
         seen = sum(sizes)
         if ledger is not None and plan is not None:
             ledger = self._record(ledger, q, steps, server_round)
@@ -346,9 +373,7 @@ class LocalTrainer:
         )
 
     @torch.no_grad()
-    def _release(
-        self, prox_ref: Mapping[str, Any] | None, ref: torch.Tensor, source: RandomSource
-    ) -> dict[str, float]:
+    def _release(self, ref: torch.Tensor, source: RandomSource) -> dict[str, float]:
         assert self.plan is not None
         assert self.plan.noise is not None
         named = dict(self.model.named_parameters())

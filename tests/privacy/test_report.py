@@ -1,0 +1,88 @@
+"""The privacy report command: tables, JSON and plot for a configuration."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from hierfedcea.errors import ConfigError
+from hierfedcea.model import PAPER_TIER_MAP
+from hierfedcea.privacy.accounting import epsilon
+from hierfedcea.privacy.calibration import plan_privacy
+from hierfedcea.privacy.config import PrivacyConfig
+from hierfedcea.privacy.report import epsilon_curve, main, parse_overrides
+
+
+def test_parse_overrides_types_every_field() -> None:
+    cfg = parse_overrides(
+        [
+            "mode=facility",
+            "noise_global=1.5",
+            "noise_cluster=none",
+            "secure_rng=true",
+            "joint_split=(2,1,0)",
+        ]
+    )
+    assert cfg == PrivacyConfig(
+        mode="facility", noise_global=1.5, secure_rng=True, joint_split=(2.0, 1.0, 0.0)
+    )
+    with pytest.raises(ConfigError, match="field=value"):
+        parse_overrides(["epsilon=3"])
+    with pytest.raises(ConfigError, match="number"):
+        parse_overrides(["delta=small"])
+    with pytest.raises(ConfigError, match="true or false"):
+        parse_overrides(["secure_rng=maybe"])
+
+
+def test_curve_counts_rounds_and_matches_the_accountant() -> None:
+    plan = plan_privacy(
+        PrivacyConfig(mode="facility", noise_global=2.0, noise_cluster=3.0),
+        PAPER_TIER_MAP,
+        rounds=10,
+    )
+    curve = epsilon_curve(plan, [1, 5, 10])
+    assert [s.rounds for s in curve] == [1, 5, 10]
+    z_joint = (2.0**-2 + 3.0**-2) ** -0.5
+    for spend, r in zip(curve, (1, 5, 10), strict=True):
+        assert spend.joint.pld == pytest.approx(
+            epsilon(z_joint, [(1.0, r)], delta=1e-5, accountant="pld")
+        )
+    assert [e.rdp for e in (s.joint for s in curve)] == sorted(s.joint.rdp for s in curve)
+
+
+def test_main_prints_joint_first_and_writes_json_and_plot(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out_json, out_png = tmp_path / "eps.json", tmp_path / "eps.png"
+    code = main(
+        [
+            "mode=facility",
+            "--rounds",
+            "8",
+            "--points",
+            "4",
+            "--json",
+            str(out_json),
+            "--plot",
+            str(out_png),
+        ]
+    )
+    assert code == 0
+    text = capsys.readouterr().out
+    assert text.index("joint") < text.index("global alone")
+    data = json.loads(out_json.read_text())
+    assert next(iter(data["final"]["epsilon"])) == "joint"
+    assert [c["rounds"] for c in data["curve"]] == [2, 4, 6, 8]
+    assert data["targets"]["cluster"] == 4.0
+    assert data["final"]["epsilon"]["cluster"]["rdp"] == pytest.approx(4.0, rel=0.01)
+    assert data["utility"] is None
+    assert out_png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_main_refuses_bad_input() -> None:
+    with pytest.raises(SystemExit):
+        main(["mode=none"])
+    with pytest.raises(SystemExit):
+        main(["delta=2"])
