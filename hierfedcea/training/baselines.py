@@ -80,7 +80,9 @@ def scaffold_round(
     ck = {n: np.asarray(c_k[n], np.float64) if c_k else np.zeros(np.shape(v)) for n, v in x.items()}
     cs = {n: np.asarray(c.get(n, np.zeros(np.shape(v))), np.float64) for n, v in x.items()}
     corr = {n: torch.as_tensor(trainer.lr * (cs[n] - ck[n]), dtype=named[n].dtype) for n in x}
-    result, seen, sizes, loss = None, 0, [], 0.0
+    result: LocalTrainResult | None = None
+    seen, loss = 0, 0.0
+    sizes: list[int] = []
     for step in range(steps):
         result = trainer.train(
             X,
@@ -123,7 +125,9 @@ def perfedavg_round(
 ) -> LocalTrainResult:
     """One first-order Per-FedAvg local round on ``trainer.model`` in place (2E private steps)."""
     named = dict(trainer.model.named_parameters())
-    result, seen, sizes, loss = None, 0, [], 0.0
+    result: LocalTrainResult | None = None
+    seen, loss = 0, 0.0
+    sizes: list[int] = []
     for step in range(steps):
         theta = {n: p.detach().clone() for n, p in named.items()}
         inner: dict[str, torch.Tensor] = {}
