@@ -5,9 +5,14 @@ batch 64 and the proximal term on: the non-private step is autograd's batch grad
 DP step is tiered DP-SGD (Opacus per-sample gradients, per-tier clipping and noise, three
 tiers).  For reference the same batch also goes through a textbook ``torch.optim.SGD`` step
 and through stock Opacus (``GradSampleModule`` + ``DPOptimizer``, one clip, one noise std).
-Timings are interleaved in blocks and the ratio is the median of the per-block ratios.
-Then whole local rounds (E = 5 Poisson steps on n = 8000 records, accounting included) are
-timed the same way.
+Timings are interleaved in blocks (median per function).  Then whole local rounds (E = 5
+Poisson steps on n = 8000 records, accounting included) are timed the same way.
+
+Threads: a 36-parameter model gains nothing from intra-op threads, and on a 2-core machine
+shared with other work two OpenMP threads make every tiny op wait for a descheduled thread
+(10-25x slower steps were measured here under load).  The steps are therefore timed with
+``--threads`` intra-op threads (default 1, what a facility process should use:
+``torch.set_num_threads(1)``) and again with torch's default; both ratios are printed.
 
 Prints the figures; the last line is a JSON object whose ``ratio`` is DP step / plain step.
 Usage: ``python benchmarks/dp_step.py [--blocks 15] [--steps 300]``.
@@ -56,7 +61,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--blocks", type=int, default=15)
     parser.add_argument("--steps", type=int, default=300)
+    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     args = parser.parse_args()
+    default_threads = torch.get_num_threads()
 
     gen = torch.Generator().manual_seed(0)
     x = torch.randn(BATCH, 7, generator=gen)
@@ -97,13 +104,20 @@ def main() -> None:
         "textbook_sgd": textbook_step,
         "stock_opacus_dp": stock_step,
     }
-    with warnings.catch_warnings():  # GradSampleModule's full backward hooks warn every call
-        warnings.simplefilter("ignore", UserWarning)
-        t = _side_by_side(steps, args.blocks, args.steps)
+    timings: dict[int, dict[str, float]] = {}
+    for threads in dict.fromkeys((args.threads, default_threads)):
+        torch.set_num_threads(threads)
+        with warnings.catch_warnings():  # GradSampleModule's full backward hooks warn each call
+            warnings.simplefilter("ignore", UserWarning)
+            timings[threads] = _side_by_side(steps, args.blocks, args.steps)
+        print(f"torch threads: {threads}   batch {BATCH}, 36 parameters, 3 tiers")
+        for name, sec in timings[threads].items():
+            rel = sec / timings[threads]["plain"]
+            print(f"  {name:16s} {sec * 1e6:8.1f} us/step   {rel:5.2f} x plain")
+    torch.set_num_threads(args.threads)
+    t = timings[args.threads]
+    t_default = timings[default_threads]
     ratio = t["dp"] / t["plain"]
-    print(f"torch threads: {torch.get_num_threads()}   batch {BATCH}, 36 parameters, 3 tiers")
-    for name, sec in t.items():
-        print(f"  {name:16s} {sec * 1e6:8.1f} us/step   {sec / t['plain']:5.2f} x plain")
 
     # whole local rounds: E = 5 Poisson steps on n = 8000, ledger and RDP accounting included
     n = 8000
@@ -124,7 +138,7 @@ def main() -> None:
         r_dp.train(X, Y, generator=gen, ledger=ledger)
 
     rounds = _side_by_side({"plain": round_plain, "dp": round_dp}, 5, 40)
-    print(f"local round (E=5, n={n}, load + train + RDP accounting, cached):")
+    print(f"local round (E=5, n={n}, load + train + RDP accounting, cached), {args.threads} thr:")
     for name, sec in rounds.items():
         print(f"  {name:16s} {sec * 1e3:8.2f} ms/round")
     print(
@@ -140,7 +154,9 @@ def main() -> None:
                 ),
                 "dp_round_ms": round(rounds["dp"] * 1e3, 3),
                 "plain_round_ms": round(rounds["plain"] * 1e3, 3),
-                "torch_threads": torch.get_num_threads(),
+                "torch_threads": args.threads,
+                "ratio_default_threads": round(t_default["dp"] / t_default["plain"], 3),
+                "default_threads": default_threads,
             }
         )
     )

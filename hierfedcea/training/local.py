@@ -111,7 +111,10 @@ class LocalTrainer:
     loss_fn : callable
         Per-example loss, default MSE over the outputs.
     accountants : sequence of {"rdp", "pld"}
-        Accountants run after each round (default both).
+        Accountants run after each round.  Default RDP only: with its per-step cache a
+        round's RDP epsilons cost ~0.5 ms, a round's PLD epsilons ~50 ms for four mechanisms
+        (shared by facilities with the same sampling rate in a process).  The ledger holds
+        everything, so ``account(ledger, delta=...)`` gives both at any time (e.g. at the end).
     """
 
     def __init__(
@@ -125,7 +128,7 @@ class LocalTrainer:
         prox_mu: float = 0.01,
         sampling: str = "poisson",
         loss_fn: PerExampleLoss = mse_per_example,
-        accountants: Sequence[str] = ACCOUNTANTS,
+        accountants: Sequence[str] = ("rdp",),
     ) -> None:
         named = dict(model.named_parameters())
         tier_map.check_covers(named)
@@ -247,6 +250,8 @@ class LocalTrainer:
     ) -> torch.Tensor:
         if self.sampling == "poisson":
             return poisson_indices(source, n, q)
+        if gen is None:  # the CSPRNG source: a uniformly random subset from its uniforms
+            return torch.argsort(source.uniform(n))[: self.batch_size]
         return torch.randperm(n, generator=gen)[: self.batch_size]
 
     # ------------------------------------------------------------------ rounds

@@ -285,6 +285,13 @@ def test_uniform_sampling_draws_fixed_size_batches() -> None:
     )
     assert result.batch_sizes == (64,) * 5
     assert result.examples_seen == 320
+    # with the CSPRNG (facility-level DP) the subsets come from its uniforms, not torch's RNG
+    secure = PrivacyConfig(mode="facility", secure_rng=True, noise_global=1.0, noise_cluster=1.0)
+    trainer = LocalTrainer(_model(), PAPER_TIER_MAP, privacy=secure, sampling="uniform")
+    state = torch.random.get_rng_state()
+    r2 = trainer.train(X, Y)
+    assert r2.batch_sizes == (64,) * 5
+    assert torch.equal(torch.random.get_rng_state(), state)  # the global generator is untouched
 
 
 def test_local_train_reuses_one_trainer_per_model() -> None:
