@@ -293,6 +293,7 @@ class MultiplexRunner:
                 "bytes_down": bytes_down,
                 "bytes_up": bytes_up,
                 "round_seconds": elapsed,
+                "ended_at": time.time(),
             }
         )
         due = self.checkpoint_every and (

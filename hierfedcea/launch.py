@@ -200,7 +200,7 @@ def flwr_run(
     superlink: LocalSuperLink,
     run_config: Mapping[str, bool | int | float | str],
     num_supernodes: int,
-    num_cpus_per_client: int = 1,
+    num_cpus_per_client: int | None = 1,
     extra_federation_config: Sequence[str] = (),
     log_path: Path | None = None,
     echo: bool = True,
@@ -217,8 +217,9 @@ def flwr_run(
         Flat run-config overrides (see :func:`hierfedcea.config.to_run_config`).
     num_supernodes : int
         Size of the simulated federation.
-    num_cpus_per_client : int
-        CPUs Ray reserves per ClientApp actor (1 gives two actors on a 2-core machine).
+    num_cpus_per_client : int or None
+        CPUs Ray reserves per ClientApp actor (1 gives two actors on a 2-core machine;
+        None keeps Flower's default of 2).
     extra_federation_config : sequence of str
         More ``key=value`` federation settings.
     log_path : Path, optional
@@ -227,13 +228,10 @@ def flwr_run(
         Print the streamed log lines.
     """
     overrides = toml_overrides(run_config, superlink.flwr_home / "run-overrides.toml")
-    federation = " ".join(
-        [
-            f"num-supernodes={int(num_supernodes)}",
-            f"client-resources-num-cpus={int(num_cpus_per_client)}",
-            *extra_federation_config,
-        ]
-    )
+    settings = [f"num-supernodes={int(num_supernodes)}", *extra_federation_config]
+    if num_cpus_per_client is not None:
+        settings.append(f"client-resources-num-cpus={int(num_cpus_per_client)}")
+    federation = " ".join(settings)
     command = [
         _bin("flwr"),
         "run",

@@ -141,7 +141,8 @@ def test_every_parameter_global_without_trust_equals_flower_fedavg():
     replies = list(grid.send_and_receive(msgs))
     got, _ = ours.aggregate_train(1, replies)
     theirs, _ = FedAvg(min_available_nodes=6).aggregate_train(1, replies)
-    assert got is not None and theirs is not None
+    assert got is not None
+    assert theirs is not None
     for k, v in record_to_arrays(theirs).items():
         np.testing.assert_allclose(record_to_arrays(got)[k], v, rtol=1e-6, atol=1e-7)
 
@@ -249,7 +250,8 @@ def test_a_newcomer_is_queried_and_cold_started_with_its_family_cluster():
     )
     s.aggregate_train(3, list(grid.send_and_receive(msgs)))
     out6 = next(o for o in s.last_report()["outcomes"] if o["facility_id"] == "F06")
-    assert out6["newcomer"] and not out6["contributing"]  # 5 local steps < t_warm_steps = 10
+    assert out6["newcomer"]
+    assert not out6["contributing"]
     msgs = list(s.configure_train(4, ArrayRecord(), ConfigRecord(), grid))
     s.aggregate_train(4, list(grid.send_and_receive(msgs)))
     out6 = next(o for o in s.last_report()["outcomes"] if o["facility_id"] == "F06")

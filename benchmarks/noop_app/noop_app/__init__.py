@@ -1,0 +1,1 @@
+"""Stock FedAvg with no-op clients: the round-overhead baseline."""

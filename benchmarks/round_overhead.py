@@ -1,0 +1,88 @@
+"""Per-round wall time of HierFedCEA (30 facilities, real DP training + evaluation) vs stock FedAvg.
+
+Both run through Flower's simulation engine (``flwr run``) on private loopback SuperLinks,
+one after the other in this one invocation:
+
+(a) this project's app: the default HierFedCEA run (30 facilities, DP-SGD local rounds,
+    a closed-loop evaluation per facility per round), with this project's engine settings;
+(b) ``benchmarks/noop_app``: Flower's stock ``FedAvg`` with no-op clients under Flower's
+    default settings (poll interval 0.1 s, a train and an evaluate phase every round,
+    2 CPUs per client).
+
+Per-round time excludes start-up (Ray, first-round JIT and data generation): (a) is the mean
+over rounds after the warm-up, from the run's own per-round timestamps; (b) is measured by
+its ServerApp after one warm-up round. Prints both and, last, ``{"ratio": a / b, ...}``.
+
+Usage: ``python benchmarks/round_overhead.py [--rounds 30] [--warmup 5]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import tempfile
+from pathlib import Path
+
+from hierfedcea.config import RunConfig, to_run_config, with_overrides
+from hierfedcea.launch import LocalSuperLink, flwr_run
+from hierfedcea.results import read_rounds
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def measure_ours(rounds: int, warmup: int, workdir: Path) -> dict[str, float]:
+    cfg = with_overrides(
+        RunConfig(), {"num-server-rounds": rounds, "output-dir": str(workdir / "ours")}
+    )
+    with LocalSuperLink(workdir / "home-ours") as link:
+        code = flwr_run(
+            ROOT,
+            superlink=link,
+            run_config=to_run_config(cfg),
+            num_supernodes=cfg.fleet.num_facilities,
+            log_path=workdir / "ours.log",
+            echo=False,
+        )
+    if code != 0:
+        raise SystemExit(f"our run failed ({code}); see {workdir / 'ours.log'}")
+    ends = [float(r["ended_at"]) for r in read_rounds(workdir / "ours")]
+    timed = len(ends) - 1 - warmup
+    return {"per_round_s": (ends[-1] - ends[warmup]) / timed, "rounds_timed": timed}
+
+
+def measure_stock(rounds: int, workdir: Path) -> dict[str, float]:
+    with LocalSuperLink(workdir / "home-stock") as link:
+        code = flwr_run(
+            ROOT / "benchmarks" / "noop_app",
+            superlink=link,
+            run_config={"num-server-rounds": rounds},
+            num_supernodes=30,
+            num_cpus_per_client=None,  # Flower's default
+            log_path=workdir / "stock.log",
+            echo=False,
+        )
+    text = (workdir / "stock.log").read_text()
+    match = re.search(r"NOOP-BASELINE (\{.*\})", text)
+    if code != 0 or match is None:
+        raise SystemExit(f"stock run failed ({code}); see {workdir / 'stock.log'}")
+    return dict(json.loads(match.group(1)))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--rounds", type=int, default=30)
+    parser.add_argument("--warmup", type=int, default=5)
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory(prefix="round-overhead-") as tmp:
+        work = Path(tmp)
+        ours = measure_ours(args.rounds, args.warmup, work)
+        stock = measure_stock(args.rounds, work)
+    a, b = ours["per_round_s"], stock["per_round_s"]
+    print(f"(a) HierFedCEA, 30 facilities, DP training + evaluation: {a * 1000:7.1f} ms/round")
+    print(f"(b) stock FedAvg, no-op clients, Flower defaults:       {b * 1000:7.1f} ms/round")
+    print(json.dumps({"ratio": a / b, "hierfedcea_s_per_round": a, "stock_fedavg_s_per_round": b}))
+
+
+if __name__ == "__main__":
+    main()

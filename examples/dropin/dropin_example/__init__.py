@@ -1,0 +1,1 @@
+"""Drop-in example: HierFedCEA aggregating someone else's model with their own tier map."""
