@@ -90,7 +90,8 @@ def test_a_failing_job_is_recorded_and_the_others_finish(tmp_path):
         make_job(tmp_path, "bad", 1, Exploding(min_available_nodes=3), rounds=3),
     ]
     MultiplexRunner(grid, jobs).run()
-    assert jobs[1].failed is not None and "boom" in jobs[1].failed
+    assert jobs[1].failed is not None
+    assert "boom" in jobs[1].failed
     assert jobs[0].failed is None
     assert len(read_rounds(tmp_path / "ok")) == 3
     assert "failed" in read_final(tmp_path / "bad")
@@ -112,7 +113,7 @@ def test_inactive_nodes_get_no_messages(tmp_path):
     job.active_nodes = lambda r: {1, 2, 3} if r < 3 else None
     MultiplexRunner(grid, [job]).run()
     rounds = read_rounds(tmp_path / "a")
-    assert [sorted(r["facilities"]) for r in rounds][0] == ["F01", "F02", "F03"]
+    assert next(sorted(r["facilities"]) for r in rounds) == ["F01", "F02", "F03"]
     assert sorted(rounds[2]["facilities"]) == ["F01", "F02", "F03", "F04"]
 
 
