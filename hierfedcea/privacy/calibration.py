@@ -19,7 +19,7 @@ Calibrations are cached by their exact arguments.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -36,7 +36,7 @@ from hierfedcea.privacy.accounting import (
     dp_event,
     epsilon,
 )
-from hierfedcea.privacy.config import PrivacyConfig, TierNoise
+from hierfedcea.privacy.config import ACCOUNTANTS, PrivacyConfig, TierNoise
 from hierfedcea.privacy.ledger import PrivacyLedger
 from hierfedcea.tiers import Tier, TierMap
 
@@ -182,14 +182,72 @@ class PrivacyPlan:
             raise ConfigError(f"nothing is accounted in mode {self.mode!r}")
         return PrivacyLedger(self.mode, self.noise)
 
+    def open_ledger(self, ledger: PrivacyLedger | None, *, server_round: int = 0) -> PrivacyLedger:
+        """Check a facility's ledger before a round (a new one if None).
+
+        Raises
+        ------
+        ConfigError
+            If it belongs to another plan, is closed (the facility made its last release),
+            or, at participation < 1 in ``"facility"`` mode, ``server_round`` does not follow
+            the ledger's last round (every server round must be counted).
+        """
+        if ledger is None:
+            ledger = self.new_ledger()
+        if ledger.mode != self.mode or ledger.noise != self.noise:
+            raise ConfigError(
+                f"ledger ({ledger.mode}, {ledger.noise}) does not match the privacy plan "
+                f"({self.mode}, {self.noise})"
+            )
+        if ledger.closed:
+            raise ConfigError(
+                "this facility's ledger is closed: its local tier was trained after its last "
+                "release, so it may not release again"
+            )
+        if self._sampled_rounds and server_round <= ledger.last_round:
+            raise ConfigError(
+                "facility-level DP with participation_rate < 1 counts every server round: pass "
+                f"server_round > {ledger.last_round}. Found server_round={server_round!r}"
+            )
+        return ledger
+
+    @property
+    def _sampled_rounds(self) -> bool:
+        return self.mode == "facility" and self.config.participation_rate < 1.0
+
+    def record_round(
+        self, ledger: PrivacyLedger, *, sampling_rate: float, steps: int, server_round: int = 0
+    ) -> PrivacyLedger:
+        """The ledger after one release.
+
+        ``"sample"``: ``steps`` DP-SGD steps at ``sampling_rate``; ``"facility"``: one round,
+        or at participation p < 1 every server round since the last record.
+        """
+        if self.mode == "sample":
+            return ledger.record(sampling_rate, steps, server_round=server_round)
+        if not self._sampled_rounds:
+            return ledger.record(1.0, 1, server_round=server_round)
+        rounds = server_round - ledger.last_round
+        return ledger.record(self.config.participation_rate, rounds, server_round=server_round)
+
+    def spend(
+        self, ledger: PrivacyLedger, accountants: Sequence[str] = ACCOUNTANTS
+    ) -> PrivacySpend:
+        """Epsilons over ``ledger`` at the plan's delta (and sampling-rate grid)."""
+        cfg = self.config
+        return account(
+            ledger,
+            delta=cfg.delta,
+            accountants=accountants,
+            sampling_rate_grid=cfg.sampling_rate_grid,
+        )
+
     def planned_spend(self, rounds: int | None = None) -> PrivacySpend:
         """Epsilons after ``rounds`` (default: all planned rounds) at the planned rate."""
         ledger = self.new_ledger()
         for _ in range(self.rounds if rounds is None else rounds):
             ledger = ledger.record(self.sampling_rate, self.steps_per_round)
-        return account(
-            ledger, delta=self.config.delta, sampling_rate_grid=self.config.sampling_rate_grid
-        )
+        return self.spend(ledger)
 
 
 def plan_privacy(

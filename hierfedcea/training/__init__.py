@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
-from hierfedcea.training.data import as_matrix, mse, predict
-from hierfedcea.training.local import LocalTrainer, LocalTrainResult, local_train
+from hierfedcea.training.data import as_matrix, mse, predict, sgd_update
+from hierfedcea.training.local import LocalTrainer, local_train
+from hierfedcea.training.personalize import personalize_local_tier
+from hierfedcea.training.result import LocalTrainResult
 
 __all__ = [
     "LocalTrainResult",
@@ -11,5 +13,7 @@ __all__ = [
     "as_matrix",
     "local_train",
     "mse",
+    "personalize_local_tier",
     "predict",
+    "sgd_update",
 ]

@@ -1,6 +1,8 @@
-"""Data helpers for local training: checked tensors, predictions and the validation loss."""
+"""Tensor helpers of local training: checked inputs, the SGD update, predictions, MSE."""
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -9,7 +11,7 @@ from torch import nn
 
 from hierfedcea.errors import ConfigError
 
-__all__ = ["ArrayLike", "as_matrix", "mse", "predict"]
+__all__ = ["ArrayLike", "as_matrix", "mse", "predict", "sgd_update"]
 
 #: A 2-D float array (numpy or torch), e.g. scaled features (n, 7) or gains (n, 3).
 ArrayLike = NDArray[np.floating] | torch.Tensor
@@ -23,6 +25,15 @@ def as_matrix(a: ArrayLike, dtype: torch.dtype, name: str) -> torch.Tensor:
     if not bool(torch.isfinite(t).all()):
         raise ConfigError(f"{name} contains NaN or Inf")
     return t.to(dtype)
+
+
+@torch.no_grad()
+def sgd_update(
+    params: Sequence[nn.Parameter], grad: torch.Tensor, sizes: Sequence[int], lr: float
+) -> None:
+    """Theta <- theta - lr * grad for ``params`` in place; ``grad`` is their concatenation."""
+    steps = [g.view(p.shape) for g, p in zip(torch.split(grad, list(sizes)), params, strict=True)]
+    torch._foreach_add_(list(params), steps, alpha=-lr)
 
 
 @torch.no_grad()

@@ -27,7 +27,6 @@ from __future__ import annotations
 import math
 import weakref
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -36,7 +35,6 @@ from torch import nn
 
 from hierfedcea.errors import ConfigError
 from hierfedcea.model import load_arrays
-from hierfedcea.privacy.accounting import PrivacySpend, account
 from hierfedcea.privacy.calibration import PrivacyPlan, resolve_plan
 from hierfedcea.privacy.config import ACCOUNTANTS, PrivacyConfig
 from hierfedcea.privacy.dpsgd import PerExampleLoss, TieredDPSGD, mse_per_example
@@ -44,48 +42,15 @@ from hierfedcea.privacy.facility import privatize_update
 from hierfedcea.privacy.ledger import PrivacyLedger
 from hierfedcea.privacy.noise import RandomSource, make_random_source, poisson_indices
 from hierfedcea.tiers import SHARED_TIERS, Tier, TierMap
-from hierfedcea.training.data import ArrayLike, as_matrix
+from hierfedcea.training.data import ArrayLike, as_matrix, sgd_update
+from hierfedcea.training.personalize import personalize_local_tier
+from hierfedcea.training.result import LocalTrainResult
 
 __all__ = [
     "LocalTrainResult",
     "LocalTrainer",
     "local_train",
 ]
-
-
-@dataclass(frozen=True)
-class LocalTrainResult:
-    """Outcome of one local round.
-
-    Parameters
-    ----------
-    steps : int
-        SGD steps taken.
-    examples_seen : int
-        Sum of the drawn batch sizes.
-    mean_loss : float
-        Mean per-example training loss over the drawn batches, before each step (NaN if no
-        example was drawn).  Computed from the data without noise: not private.
-    batch_sizes : tuple of int
-        Drawn size of each batch.
-    sampling_rate : float
-        q = min(1, B / n) (Poisson) or B / n (uniform).
-    ledger : PrivacyLedger or None
-        The facility's updated ledger (store it; pass it to the next round).
-    spend : PrivacySpend or None
-        Epsilons over the ledger (joint first) if accounting was requested.
-    update_norms : dict of str to float
-        ``"facility"`` mode: each tier's update norm before clipping (not private).
-    """
-
-    steps: int
-    examples_seen: int
-    mean_loss: float
-    batch_sizes: tuple[int, ...]
-    sampling_rate: float
-    ledger: PrivacyLedger | None = None
-    spend: PrivacySpend | None = None
-    update_norms: dict[str, float] = field(default_factory=dict)
 
 
 class LocalTrainer:
@@ -202,15 +167,6 @@ class LocalTrainer:
             parts.append(t.to(p.dtype).reshape(-1))
         return torch.cat(parts)
 
-    @torch.no_grad()
-    def _apply(
-        self, params: Sequence[nn.Parameter], grad: torch.Tensor, sizes: Sequence[int]
-    ) -> None:
-        steps = [
-            g.view(p.shape) for g, p in zip(torch.split(grad, list(sizes)), params, strict=True)
-        ]
-        torch._foreach_add_(list(params), steps, alpha=-self.lr)
-
     def step(
         self,
         x: torch.Tensor,
@@ -241,7 +197,7 @@ class LocalTrainer:
             losses = losses.detach()
         if self.prox_mu:
             grad = grad + self._prox_mask * (self._flat(self.params) - reference)
-        self._apply(self.params, grad, self._sizes)
+        sgd_update(self.params, grad, self._sizes, self.lr)
         return losses
 
     # ------------------------------------------------------------------ sampling
@@ -298,7 +254,10 @@ class LocalTrainer:
         if n == 0:
             raise ConfigError("no training examples (n = 0)")
         plan = self.plan
-        ledger = self._check_ledger(ledger)
+        if plan is not None and plan.noise is not None:
+            ledger = plan.open_ledger(ledger, server_round=server_round)
+        else:
+            ledger = None
         if self.mode == "sample" and plan is not None:
             plan.config.check_delta(n)
         secure = bool(plan is not None and plan.config.secure_rng)
@@ -318,9 +277,12 @@ class LocalTrainer:
         if self.mode == "facility" and plan is not None and plan.noise is not None:
             norms = self._release(ref, source)
         seen = sum(sizes)
+        spend = None
         if ledger is not None and plan is not None:
-            ledger = self._record(ledger, q, steps, server_round)
-        spend = self._account(ledger) if account_spend else None
+            ledger = plan.record_round(
+                ledger, sampling_rate=q, steps=steps, server_round=server_round
+            )
+            spend = plan.spend(ledger, self.accountants) if account_spend else None
         return LocalTrainResult(
             steps=steps,
             examples_seen=seen,
@@ -330,51 +292,6 @@ class LocalTrainer:
             ledger=ledger,
             spend=spend,
             update_norms=norms,
-        )
-
-    def _check_ledger(self, ledger: PrivacyLedger | None) -> PrivacyLedger | None:
-        plan = self.plan
-        if plan is None or plan.noise is None:
-            return None
-        if ledger is None:
-            return plan.new_ledger()
-        if ledger.mode != plan.mode or ledger.noise != plan.noise:
-            raise ConfigError(
-                f"ledger ({ledger.mode}, {ledger.noise}) does not match the trainer's privacy "
-                f"plan ({plan.mode}, {plan.noise})"
-            )
-        if ledger.closed:
-            raise ConfigError(
-                "this facility's ledger is closed: its local tier was trained after its last "
-                "release, so it may not release again"
-            )
-        return ledger
-
-    def _record(
-        self, ledger: PrivacyLedger, q: float, steps: int, server_round: int
-    ) -> PrivacyLedger:
-        assert self.plan is not None
-        if self.mode == "sample":
-            return ledger.record(q, steps, server_round=server_round)
-        p = self.plan.config.participation_rate
-        if p == 1.0:
-            return ledger.record(1.0, 1, server_round=server_round)
-        if server_round <= ledger.last_round:
-            raise ConfigError(
-                "facility-level DP with participation_rate < 1 counts every server round: pass "
-                f"server_round > {ledger.last_round}. Found server_round={server_round!r}"
-            )
-        return ledger.record(p, server_round - ledger.last_round, server_round=server_round)
-
-    def _account(self, ledger: PrivacyLedger | None) -> PrivacySpend | None:
-        if ledger is None or self.plan is None:
-            return None
-        cfg = self.plan.config
-        return account(
-            ledger,
-            delta=cfg.delta,
-            accountants=self.accountants,
-            sampling_rate_grid=cfg.sampling_rate_grid,
         )
 
     @torch.no_grad()
@@ -400,53 +317,8 @@ class LocalTrainer:
         generator: torch.Generator | None = None,
         ledger: PrivacyLedger | None = None,
     ) -> LocalTrainResult:
-        """Train only the local tier, without noise, after the facility's last release.
-
-        Only for ``local_tier="after_release"`` in ``"sample"`` mode.  The returned ledger is
-        closed: any later :meth:`train` with it is refused, because the local tier is now
-        data-dependent state that later releases would leak.
-        """
-        plan = self.plan
-        if plan is None or plan.mode != "sample" or plan.config.local_tier != "after_release":
-            raise ConfigError(
-                "personalize() is for sample-level DP with local_tier='after_release'. Found "
-                f"mode={self.mode!r}, local_tier="
-                f"{plan.config.local_tier if plan is not None else None!r}"
-            )
-        ledger = self._check_ledger(ledger)
-        assert ledger is not None
-        named = dict(self.model.named_parameters())
-        params = [named[n] for n in self.local_names]
-        if not params:
-            raise ConfigError("the tier map has no local tier to personalize")
-        dtype = params[0].dtype
-        x, y = as_matrix(X, dtype, "X"), as_matrix(Y, dtype, "Y")
-        n = int(x.shape[0])
-        gen = generator if generator is not None else torch.Generator()
-        if generator is None:
-            gen.seed()
-        source = make_random_source(secure=False, generator=gen)
-        q = min(1.0, self.batch_size / n)
-        sizes_p = [p.numel() for p in params]
-        loss_total, sizes = 0.0, []
-        for _ in range(steps):
-            idx = poisson_indices(source, n, q)
-            losses = self.loss_fn(self.model(x.index_select(0, idx)), y.index_select(0, idx))
-            grads = torch.autograd.grad(losses.sum() / (q * n), params)
-            self._apply(params, torch.cat([g.reshape(-1) for g in grads]), sizes_p)
-            loss_total += float(losses.detach().sum())
-            sizes.append(int(idx.numel()))
-        seen = sum(sizes)
-        closed = ledger.close()
-        return LocalTrainResult(
-            steps=steps,
-            examples_seen=seen,
-            mean_loss=loss_total / seen if seen else math.nan,
-            batch_sizes=tuple(sizes),
-            sampling_rate=q,
-            ledger=closed,
-            spend=self._account(closed),
-        )
+        """Train only the local tier after the last release: see :func:`personalize_local_tier`."""
+        return personalize_local_tier(self, X, Y, steps=steps, generator=generator, ledger=ledger)
 
 
 # ---------------------------------------------------------------------------- one-call form

@@ -200,8 +200,11 @@ def test_facility_mode_clips_and_noises_the_round_update() -> None:
         mode="facility", noise_global=5.0, noise_cluster=5.0, participation_rate=0.5
     )
     t2 = LocalTrainer(_model(), PAPER_TIER_MAP, privacy=sampled)
+    untouched = state_arrays(t2.model)
     with pytest.raises(ConfigError, match="server_round"):
         t2.train(X, Y, generator=_gen())
+    for name, value in state_arrays(t2.model).items():  # refused before any step
+        np.testing.assert_array_equal(value, untouched[name])
     r2 = t2.train(X, Y, generator=_gen(), server_round=3)
     assert r2.ledger is not None
     assert r2.ledger.segments == ((0.5, 3),)
