@@ -3,8 +3,8 @@
 Both steps are :meth:`hierfedcea.training.LocalTrainer.step` on the paper's 7-3-3 model with
 batch 64 and the proximal term on: the non-private step is autograd's batch gradient, the
 DP step is tiered DP-SGD (Opacus per-sample gradients, per-tier clipping and noise, three
-tiers).  For reference the same batch also goes through a textbook ``torch.optim.SGD`` step
-and through stock Opacus (``GradSampleModule`` + ``DPOptimizer``, one clip, one noise std).
+tiers), with the seeded generator and with the OS-CSPRNG source.  For reference the same
+batch also goes through a textbook ``torch.optim.SGD`` step and through stock Opacus (``GradSampleModule`` + ``DPOptimizer``, one clip, one noise std).
 Timings are interleaved in blocks (median per function).  Then whole local rounds (E = 5
 Poisson steps on n = 8000 records, accounting included) are timed the same way.
 
@@ -32,7 +32,7 @@ from opacus import GradSampleModule
 from opacus.optimizers import DPOptimizer
 
 from hierfedcea.model import PAPER_TIER_MAP, PIDMLP, state_arrays
-from hierfedcea.privacy import PrivacyConfig, TorchRandom, plan_privacy
+from hierfedcea.privacy import PrivacyConfig, SecureRandom, TorchRandom, plan_privacy
 from hierfedcea.privacy.dpsgd import mse_per_example
 from hierfedcea.training import LocalTrainer
 
@@ -69,6 +69,7 @@ def main() -> None:
     x = torch.randn(BATCH, 7, generator=gen)
     y = torch.randn(BATCH, 3, generator=gen)
     source = TorchRandom(torch.Generator().manual_seed(1))
+    secure = SecureRandom()
     noised = PrivacyConfig(noise_global=0.52, noise_cluster=0.65, noise_local=0.52)
 
     plain = LocalTrainer(PIDMLP(torch.Generator().manual_seed(2)), PAPER_TIER_MAP)
@@ -101,6 +102,7 @@ def main() -> None:
     steps = {
         "plain": lambda: plain.step(x, y, source, BATCH, ref_plain),
         "dp": lambda: dp.step(x, y, source, BATCH, ref_dp),
+        "dp_secure_rng": lambda: dp.step(x, y, secure, BATCH, ref_dp),
         "textbook_sgd": textbook_step,
         "stock_opacus_dp": stock_step,
     }
@@ -147,6 +149,7 @@ def main() -> None:
                 "ratio": round(ratio, 3),
                 "plain_step_us": round(t["plain"] * 1e6, 1),
                 "dp_step_us": round(t["dp"] * 1e6, 1),
+                "dp_secure_rng_step_us": round(t["dp_secure_rng"] * 1e6, 1),
                 "textbook_sgd_step_us": round(t["textbook_sgd"] * 1e6, 1),
                 "stock_opacus_dp_step_us": round(t["stock_opacus_dp"] * 1e6, 1),
                 "stock_opacus_ratio_vs_textbook": round(

@@ -8,8 +8,9 @@ Two sources implement :class:`RandomSource`:
     raw outputs can predict the noise and subtract it.
 :class:`SecureRandom`
     the operating system's CSPRNG (``os.urandom``; on Linux the kernel's ChaCha20-based
-    ``getrandom``).  Opacus's own ``secure_mode`` needs ``torchcsprng``, which has no build
-    for current torch (not installable here), so this module provides the equivalent:
+    ``getrandom``).  Opacus's own ``secure_mode`` needs ``torchcsprng`` (its ``PrivacyEngine``
+    raises without it), and the package index offers no distribution of it for this Python
+    and torch, so this module provides the equivalent:
 
     * uniforms are 53-bit fractions of 64-bit words from ``os.urandom``;
     * a standard normal is the Box-Muller transform of two such uniforms, computed in
