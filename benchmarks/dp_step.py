@@ -4,7 +4,8 @@ Both steps are :meth:`hierfedcea.training.LocalTrainer.step` on the paper's 7-3-
 batch 64 and the proximal term on: the non-private step is autograd's batch gradient, the
 DP step is tiered DP-SGD (Opacus per-sample gradients, per-tier clipping and noise, three
 tiers), with the seeded generator and with the OS-CSPRNG source.  For reference the same
-batch also goes through a textbook ``torch.optim.SGD`` step and through stock Opacus (``GradSampleModule`` + ``DPOptimizer``, one clip, one noise std).
+batch also goes through a textbook ``torch.optim.SGD`` step and through stock Opacus
+(``GradSampleModule`` + ``DPOptimizer``, one clip, one noise std).
 Timings are interleaved in blocks (median per function).  Then whole local rounds (E = 5
 Poisson steps on n = 8000 records, accounting included) are timed the same way.
 
