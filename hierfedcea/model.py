@@ -34,6 +34,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 from torch import nn
+from torch.nn.utils import skip_init
 
 from hierfedcea.errors import TierMapError
 from hierfedcea.tiers import Tier, TierMap
@@ -71,7 +72,9 @@ class PIDMLP(nn.Module):
     Parameters
     ----------
     generator : torch.Generator, optional
-        Source of the initial weights (PyTorch's default ``Linear`` init,
+        Source of the initial weights (default: a generator seeded with 0, so an unseeded
+        model is still deterministic and torch's global RNG is never touched); PyTorch's
+        default ``Linear`` init,
         U(-1/sqrt(fan_in), 1/sqrt(fan_in)) with fan_in 7 for the hidden layer and 3 for
         the output layer, as for an unsplit ``Linear(7, 3)`` / ``Linear(3, 3)``).  The local
         tier (``out_d.bias``) starts at 0, as in the paper's cold-start protocol.
@@ -79,14 +82,16 @@ class PIDMLP(nn.Module):
 
     def __init__(self, generator: torch.Generator | None = None) -> None:
         super().__init__()
-        self.phys = nn.Linear(_NUM_ENV, NUM_HIDDEN)
-        self.err = nn.Linear(NUM_FEATURES - _NUM_ENV, NUM_HIDDEN, bias=False)
-        self.out_pi = nn.Linear(NUM_HIDDEN, 2)
-        self.out_d = nn.Linear(NUM_HIDDEN, 1)
+        # skip_init: no draw from torch's global RNG (the weights come from ``generator``)
+        self.phys = skip_init(nn.Linear, _NUM_ENV, NUM_HIDDEN)
+        self.err = skip_init(nn.Linear, NUM_FEATURES - _NUM_ENV, NUM_HIDDEN, bias=False)
+        self.out_pi = skip_init(nn.Linear, NUM_HIDDEN, 2)
+        self.out_d = skip_init(nn.Linear, NUM_HIDDEN, 1)
         self._init(generator)
 
     @torch.no_grad()
     def _init(self, generator: torch.Generator | None) -> None:
+        generator = generator if generator is not None else torch.Generator().manual_seed(0)
         hidden = 1.0 / np.sqrt(NUM_FEATURES)
         out = 1.0 / np.sqrt(NUM_HIDDEN)
         for p, bound in (
