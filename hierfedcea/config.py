@@ -34,6 +34,7 @@ __all__ = [
     "FEDERATED_STRATEGIES",
     "NON_FEDERATED_METHODS",
     "AttackConfig",
+    "ColdStartConfig",
     "EngineConfig",
     "EvalConfig",
     "FleetConfig",
@@ -42,10 +43,13 @@ __all__ = [
     "RunConfig",
     "StrategyConfig",
     "TrainingConfig",
+    "flower_config_table",
     "from_hydra",
     "from_run_config",
     "register_hydra_configs",
+    "sync_pyproject",
     "to_run_config",
+    "toml_scalar",
     "with_overrides",
 ]
 
@@ -241,6 +245,37 @@ class EvalConfig:
 
 
 @dataclass(frozen=True)
+class ColdStartConfig:
+    """A facility that joins mid-run (paper section IV-E, cold-start experiment).
+
+    Parameters
+    ----------
+    facility : int
+        Index of the late facility in the fleet; -1: nobody joins late.
+    join_round : int
+        First round the facility takes part in (it receives no message before).
+    days_per_round : float
+        Days between rounds; the newcomer's local data grows by this much each round
+        (it has ``days_per_round`` days of data in its first round, at most ``data-days``).
+    """
+
+    facility: int = -1
+    join_round: int = 1
+    days_per_round: float = 1.0
+
+    def __post_init__(self) -> None:
+        _require(self.facility >= -1, f"coldstart facility must be >= -1. Found {self.facility!r}")
+        _require(self.join_round >= 1, f"join_round must be >= 1. Found {self.join_round!r}")
+        _require(
+            self.days_per_round > 0, f"days_per_round must be > 0. Found {self.days_per_round!r}"
+        )
+
+    def data_days(self, server_round: int, window: float) -> float:
+        """Days of data the newcomer has in ``server_round`` (capped at the ``window``)."""
+        return min(window, (server_round - self.join_round + 1) * self.days_per_round)
+
+
+@dataclass(frozen=True)
 class AttackConfig:
     """Byzantine facilities (robustness experiments).
 
@@ -327,6 +362,7 @@ class RunConfig:
     privacy: PrivacyConfig = field(default_factory=PrivacyConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     attack: AttackConfig = field(default_factory=AttackConfig)
+    coldstart: ColdStartConfig = field(default_factory=ColdStartConfig)
     engine: EngineConfig = field(default_factory=EngineConfig)
 
     def __post_init__(self) -> None:
@@ -340,14 +376,31 @@ class RunConfig:
         )
         if self.jobs:
             job_overrides(self.jobs)  # validates the JSON
+        _require(
+            self.coldstart.facility < self.fleet.num_facilities,
+            f"coldstart facility must be < num_facilities ({self.fleet.num_facilities}). "
+            f"Found {self.coldstart.facility!r}",
+        )
 
     def job_list(self) -> list[RunConfig]:
         """The jobs of this run: one per entry of :attr:`jobs`, or ``[self]``."""
+        return [cfg for _, cfg in self.job_entries()]
+
+    def job_entries(self) -> list[tuple[str | None, RunConfig]]:
+        """``(name, config)`` of each job; ``name`` is an entry's optional ``"name"`` key."""
         if not self.jobs:
-            return [self]
-        return [
-            with_overrides(dataclasses.replace(self, jobs=""), o) for o in job_overrides(self.jobs)
-        ]
+            return [(None, self)]
+        base = dataclasses.replace(self, jobs="")
+        out = []
+        for entry in job_overrides(self.jobs):
+            overrides = dict(entry)
+            name = overrides.pop("name", None)
+            if name is not None and (not isinstance(name, str) or not name or "/" in name):
+                raise ConfigError(
+                    f"a job name must be a non-empty string without '/'. Found {name!r}"
+                )
+            out.append((name, with_overrides(base, overrides)))
+        return out
 
 
 # ---------------------------------------------------------------------------- flat keys
@@ -472,7 +525,7 @@ def from_run_config(run_config: Mapping[str, Any], *, strict: bool = True) -> Ru
 
 
 def job_overrides(jobs: str) -> list[dict[str, Any]]:
-    """Parse the ``jobs`` JSON (a list of flat-key override mappings)."""
+    """Parse the ``jobs`` JSON: a list of flat-key override mappings (plus an optional ``name``)."""
     try:
         parsed = json.loads(jobs)
     except json.JSONDecodeError as err:
@@ -608,3 +661,42 @@ def _from_nested(cls: type[T], data: Mapping[str, Any], prefix: tuple[str, ...])
         else:
             kwargs[name] = _coerce(value, annotation, ".".join(path))
     return cls(**kwargs)
+
+
+# ---------------------------------------------------------------------------- pyproject
+def toml_scalar(value: bool | int | float | str) -> str:
+    """A run-config value as a TOML literal (strings as JSON strings, which TOML accepts)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return repr(value)
+    return json.dumps(value)  # a JSON string literal is a valid TOML basic string
+
+
+def flower_config_table(cfg: RunConfig | None = None) -> str:
+    """The ``[tool.flwr.app.config]`` table of ``to_run_config(cfg)`` (default config)."""
+    lines = [
+        "[tool.flwr.app.config]",
+        "# Generated by `python -m hierfedcea.config`; a test keeps it equal to RunConfig().",
+    ]
+    lines += [f"{k} = {toml_scalar(v)}" for k, v in to_run_config(cfg or RunConfig()).items()]
+    return "\n".join(lines) + "\n"
+
+
+def sync_pyproject(path: str = "pyproject.toml") -> bool:
+    """Rewrite the ``[tool.flwr.app.config]`` table of ``path``; return whether it changed."""
+    from pathlib import Path
+
+    file = Path(path)
+    text = file.read_text(encoding="utf-8")
+    start = text.index("[tool.flwr.app.config]")
+    nxt = text.find("\n[", start + 1)
+    end = len(text) if nxt < 0 else nxt + 1
+    new = text[:start] + flower_config_table() + "\n" + text[end:].lstrip("\n")
+    if new != text:
+        file.write_text(new, encoding="utf-8")
+    return new != text
+
+
+if __name__ == "__main__":
+    print("updated" if sync_pyproject() else "up to date")

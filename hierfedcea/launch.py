@@ -26,9 +26,17 @@ from pathlib import Path
 from types import TracebackType
 from typing import TextIO
 
+from hierfedcea.config import toml_scalar
 from hierfedcea.errors import HierFedCEAError
 
-__all__ = ["LocalSuperLink", "flwr_env", "flwr_run", "free_port", "toml_overrides"]
+__all__ = [
+    "LocalSuperLink",
+    "console_script",
+    "flwr_env",
+    "flwr_run",
+    "free_port",
+    "toml_overrides",
+]
 
 _STARTUP_TIMEOUT_S = 30.0
 
@@ -40,7 +48,7 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _bin(name: str) -> str:
+def console_script(name: str) -> str:
     """Path of a console script of the running interpreter's environment."""
     candidate = Path(sys.executable).with_name(name)
     if candidate.exists():
@@ -113,7 +121,7 @@ class LocalSuperLink:
         """Start the SuperLink and wait until it answers its health check."""
         self.log_file.parent.mkdir(parents=True, exist_ok=True)
         command = [
-            _bin("flower-superlink"),
+            console_script("flower-superlink"),
             "--insecure",
             "--simulation",
             "--isolation",
@@ -178,18 +186,9 @@ class LocalSuperLink:
         self.stop()
 
 
-def _toml_value(value: bool | int | float | str) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int | float):
-        return repr(value)
-    escaped = str(value).replace("\\", "\\\\").replace('"', '\\"')
-    return f'"{escaped}"'
-
-
 def toml_overrides(run_config: Mapping[str, bool | int | float | str], path: Path) -> Path:
     """Write flat run-config overrides as a TOML file ``flwr run --run-config`` accepts."""
-    lines = [f'"{k}" = {_toml_value(v)}' for k, v in sorted(run_config.items())]
+    lines = [f'"{k}" = {toml_scalar(v)}' for k, v in sorted(run_config.items())]
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path
 
@@ -233,7 +232,7 @@ def flwr_run(
         settings.append(f"client-resources-num-cpus={int(num_cpus_per_client)}")
     federation = " ".join(settings)
     command = [
-        _bin("flwr"),
+        console_script("flwr"),
         "run",
         str(Path(app_dir).resolve()),
         "--stream",
@@ -295,7 +294,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         link = stack.enter_context(LocalSuperLink(home))
         if args[0] == "flwr":
-            args[0] = _bin("flwr")
+            args[0] = console_script("flwr")
         proc = subprocess.run(args, env=link.env, check=False)
         return proc.returncode
 
