@@ -1,0 +1,303 @@
+"""The sections of a run's configuration: frozen dataclasses validated on construction."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from hierfedcea.core.attacks import AttackConfig as CoreAttack
+from hierfedcea.core.params import HierFedCEAParams
+from hierfedcea.errors import ConfigError
+
+__all__ = [
+    "FEDERATED_STRATEGIES",
+    "NON_FEDERATED_METHODS",
+    "AttackConfig",
+    "ColdStartConfig",
+    "EngineConfig",
+    "EvalConfig",
+    "FleetConfig",
+    "StrategyConfig",
+    "TrainingConfig",
+    "require",
+]
+
+FEDERATED_STRATEGIES: tuple[str, ...] = (
+    "hierfedcea",
+    "fedavg",
+    "fedprox",
+    "scaffold",
+    "perfedavg",
+    "fedper",
+    "local",
+    "krum",
+    "fedmedian",
+    "fedtrimmedavg",
+)
+#: Baselines that are not federated (pooled data); run in-process.
+NON_FEDERATED_METHODS: tuple[str, ...] = ("centralized", "current-tl")
+
+_HETEROGENEITY = ("iid", "low", "med", "high", "full")
+_TIER_MAPS = ("paper", "flat", "fedper")
+
+
+def require(ok: bool, message: str) -> None:
+    """Raise :class:`ConfigError` with ``message`` unless ``ok``."""
+    if not ok:
+        raise ConfigError(message)
+
+
+@dataclass(frozen=True)
+class FleetConfig:
+    """The simulated fleet and each facility's local dataset.
+
+    Parameters
+    ----------
+    num_facilities : int
+        Facilities in the fleet (one Flower SuperNode each).
+    heterogeneity : str
+        ``iid``, ``low``, ``med``, ``high`` or ``full`` (paper Fig. 2).
+    data_days : float
+        Length of each facility's local data window, days (paper: 10).
+    val_fraction : float
+        Time-ordered share of the window held out for validation.
+    """
+
+    num_facilities: int = 30
+    heterogeneity: str = "full"
+    data_days: float = 10.0
+    val_fraction: float = 0.2
+
+    def __post_init__(self) -> None:
+        require(
+            isinstance(self.num_facilities, int) and self.num_facilities >= 1,
+            f"num_facilities must be a positive int. Found {self.num_facilities!r}",
+        )
+        require(
+            self.heterogeneity in _HETEROGENEITY,
+            f"heterogeneity must be one of {_HETEROGENEITY}. Found {self.heterogeneity!r}",
+        )
+        require(self.data_days > 0, f"data_days must be > 0. Found {self.data_days!r}")
+        require(
+            0.0 <= self.val_fraction < 1.0,
+            f"val_fraction must be in [0, 1). Found {self.val_fraction!r}",
+        )
+
+
+@dataclass(frozen=True)
+class TrainingConfig:
+    """Local training at each facility (paper section VII-B).
+
+    Parameters
+    ----------
+    local_steps : int
+        E, minibatch steps per round (Algorithm 1 loops E minibatch steps).
+    batch_size : int
+        B, expected minibatch size (Poisson sampling under DP-SGD).
+    lr : float
+        eta, SGD learning rate.
+    prox_mu : float
+        mu, weight of the proximal term mu/2 ||theta - theta^(t)||^2 (FedProx; HierFedCEA).
+    """
+
+    local_steps: int = 5
+    batch_size: int = 64
+    lr: float = 0.01
+    prox_mu: float = 0.01
+
+    def __post_init__(self) -> None:
+        require(self.local_steps >= 1, f"local_steps must be >= 1. Found {self.local_steps!r}")
+        require(self.batch_size >= 1, f"batch_size must be >= 1. Found {self.batch_size!r}")
+        require(self.lr > 0, f"lr must be > 0. Found {self.lr!r}")
+        require(self.prox_mu >= 0, f"prox_mu must be >= 0. Found {self.prox_mu!r}")
+
+
+@dataclass(frozen=True)
+class StrategyConfig:
+    """Which strategy aggregates, and its parameters.
+
+    Parameters
+    ----------
+    name : str
+        One of :data:`FEDERATED_STRATEGIES` or :data:`NON_FEDERATED_METHODS`.
+    tau : float
+        Cluster-refinement gain threshold, in [0, 1] (paper: 0.15).
+    min_cluster_size : int
+        A facility moves only into a cluster with at least this many members (paper: 3).
+    refine_every : int
+        Refinement cadence in rounds (paper: 10).
+    t_warm : int
+        No refinement before this round (paper: 20).
+    t_warm_steps : int
+        A facility first seen mid-run contributes after this many local steps.
+    trust : bool
+        Trust-weight tier 1 by max(0, cos(update, g_ref)) (False: plain n_k weights).
+    refine : bool
+        Refine clusters by gradient similarity (False: crop-family clusters only).
+    tier_map : str
+        ``paper`` (18/17/1), ``flat`` (everything global) or ``fedper`` (output layer local).
+    trim_beta : float
+        Fraction trimmed at each end by ``fedtrimmedavg``.
+    krum_byzantine : int
+        Number of Byzantine facilities Krum tolerates.
+    """
+
+    name: str = "hierfedcea"
+    tau: float = 0.15
+    min_cluster_size: int = 3
+    refine_every: int = 10
+    t_warm: int = 20
+    t_warm_steps: int = 20
+    trust: bool = True
+    refine: bool = True
+    tier_map: str = "paper"
+    trim_beta: float = 0.2
+    krum_byzantine: int = 3
+
+    def hierfedcea_params(self, proximal_mu: float) -> HierFedCEAParams:
+        """The core's parameters of a HierFedCEA round (validated there)."""
+        return HierFedCEAParams(
+            tau=self.tau,
+            min_cluster_size=self.min_cluster_size,
+            refine_every=self.refine_every,
+            t_warm=self.t_warm,
+            t_warm_steps=self.t_warm_steps,
+            trust=self.trust,
+            refine=self.refine,
+            proximal_mu=proximal_mu,
+        )
+
+    def __post_init__(self) -> None:
+        known = FEDERATED_STRATEGIES + NON_FEDERATED_METHODS
+        require(self.name in known, f"strategy must be one of {known}. Found {self.name!r}")
+        self.hierfedcea_params(0.0)  # the core validates tau, sizes, cadence and warm-up
+        require(
+            self.tier_map in _TIER_MAPS,
+            f"tier_map must be one of {_TIER_MAPS}. Found {self.tier_map!r}",
+        )
+        require(
+            0.0 <= self.trim_beta < 0.5, f"trim_beta must be in [0, 0.5). Found {self.trim_beta!r}"
+        )
+        require(
+            self.krum_byzantine >= 0, f"krum_byzantine must be >= 0. Found {self.krum_byzantine!r}"
+        )
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Closed-loop evaluation of the deployed controllers.
+
+    Parameters
+    ----------
+    round_hours : float
+        Simulated hours of the short closed-loop evaluation each facility runs every round.
+    round_start_day : float
+        Day (from the facility's season start) at which the per-round evaluation begins.
+    final_days : float
+        Simulated days of the final evaluation (paper: 180).
+    final_start_day : float
+        Day at which the final evaluation begins.
+    """
+
+    round_hours: float = 6.0
+    round_start_day: float = 10.0
+    final_days: float = 180.0
+    final_start_day: float = 10.0
+
+    def __post_init__(self) -> None:
+        require(self.round_hours >= 0, f"round_hours must be >= 0. Found {self.round_hours!r}")
+        require(self.final_days >= 0, f"final_days must be >= 0. Found {self.final_days!r}")
+        require(
+            self.round_start_day >= 0 and self.final_start_day >= 0,
+            f"start days must be >= 0. Found {self.round_start_day!r}, {self.final_start_day!r}",
+        )
+
+
+@dataclass(frozen=True)
+class ColdStartConfig:
+    """A facility that joins mid-run (paper section IV-E, cold-start experiment).
+
+    Parameters
+    ----------
+    facility : int
+        Index of the late facility in the fleet; -1: nobody joins late.
+    join_round : int
+        First round the facility takes part in (it receives no message before).
+    days_per_round : float
+        Days between rounds; the newcomer's local data grows by this much each round
+        (it has ``days_per_round`` days of data in its first round, at most ``data-days``).
+    """
+
+    facility: int = -1
+    join_round: int = 1
+    days_per_round: float = 1.0
+
+    def __post_init__(self) -> None:
+        require(self.facility >= -1, f"coldstart facility must be >= -1. Found {self.facility!r}")
+        require(self.join_round >= 1, f"join_round must be >= 1. Found {self.join_round!r}")
+        require(
+            self.days_per_round > 0, f"days_per_round must be > 0. Found {self.days_per_round!r}"
+        )
+
+    def data_days(self, server_round: int, window: float) -> float:
+        """Days of data the newcomer has in ``server_round`` (capped at the ``window``)."""
+        return min(window, (server_round - self.join_round + 1) * self.days_per_round)
+
+
+@dataclass(frozen=True)
+class AttackConfig:
+    """Byzantine facilities (robustness experiments).
+
+    Parameters
+    ----------
+    kind : str
+        ``none``, ``sign-flip``, ``scale`` or ``gaussian`` (:data:`hierfedcea.core.ATTACKS`).
+    fraction : float
+        Share of facilities that attack, in [0, 1); which ones is drawn from the seed.
+    factor : float
+        Multiplier of the ``scale`` attack.
+    std : float
+        Standard deviation of the ``gaussian`` attack, in parameter units.
+    """
+
+    kind: str = "none"
+    fraction: float = 0.0
+    factor: float = 10.0
+    std: float = 1.0
+
+    def __post_init__(self) -> None:
+        self.core()  # the core validates kind, factor and std
+        require(
+            0.0 <= self.fraction < 1.0,
+            f"attack fraction must be in [0, 1). Found {self.fraction!r}",
+        )
+
+    def core(self) -> CoreAttack:
+        """The core's description of the corruption."""
+        return CoreAttack(kind=self.kind, factor=self.factor, std=self.std)
+
+
+@dataclass(frozen=True)
+class EngineConfig:
+    """Flower engine knobs (DESIGN section 9).
+
+    Parameters
+    ----------
+    pull_interval : float
+        Seconds between the ServerApp's polls for replies (Flower default 0.1).
+    round_timeout : float
+        Seconds to wait for a round's replies before going on without the missing ones.
+    checkpoint_every : int
+        Save the strategies' state every this many rounds (0: only at the end).
+    """
+
+    pull_interval: float = 0.01
+    round_timeout: float = 600.0
+    checkpoint_every: int = 10
+
+    def __post_init__(self) -> None:
+        require(self.pull_interval > 0, f"pull_interval must be > 0. Found {self.pull_interval!r}")
+        require(self.round_timeout > 0, f"round_timeout must be > 0. Found {self.round_timeout!r}")
+        require(
+            self.checkpoint_every >= 0,
+            f"checkpoint_every must be >= 0. Found {self.checkpoint_every!r}",
+        )
