@@ -1,21 +1,29 @@
-"""Typed access to numba: ``jitable`` marks shared scalar/array code, ``lazy_njit`` compiles.
+"""Numba plumbing: shared scalar/array code (``jitable``) and a dependency-aware disk cache.
 
 The simulator writes its step arithmetic once.  A function decorated with :func:`jitable`
 stays plain Python (so it runs vectorised on numpy arrays, one lane per element) and is
-compiled inline by numba when a jitted driver calls it (``numba.extending.register_jitable``).
+inlined by numba when a jitted driver calls it (``register_jitable(inline="always")``).
 
 ``Real`` annotates such duck-typed arguments: a ``float`` in the jitted per-lane loop, a
 ``float64`` array over lanes in the numpy path.
+
+:func:`njit_cached` compiles a driver with numba's on-disk cache, keyed not only on the
+driver's own source file (numba's default) but on a digest of every module of this
+package: numba cannot see that an inlined helper in another file changed, and would
+otherwise load a stale kernel.
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, TypeVar
 
 from numba.extending import register_jitable
 
-__all__ = ["Real", "jitable"]
+__all__ = ["Real", "jitable", "njit_cached", "sources_digest"]
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -25,5 +33,56 @@ Real = Any
 
 def jitable(func: F) -> F:
     """Mark ``func`` as shared code: plain Python when called from Python, inlined by numba."""
-    compiled: F = register_jitable(func)
+    compiled: F = register_jitable(inline="always")(func)
     return compiled
+
+
+@functools.cache
+def sources_digest() -> str:
+    """SHA-256 of the source files of ``hierfedcea.sim`` (the kernel's dependencies)."""
+    h = hashlib.sha256()
+    for path in sorted(Path(__file__).parent.glob("*.py")):
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def _cache_class() -> Any:
+    """A numba FunctionCache whose source stamp includes :func:`sources_digest`."""
+    from numba.core import caching  # private API of numba; guarded by the caller
+
+    class _Stamp:
+        def get_source_stamp(self) -> Any:
+            return (super().get_source_stamp(), sources_digest())  # type: ignore[misc]
+
+    class _InTree(_Stamp, caching.InTreeCacheLocator):
+        pass
+
+    class _UserWide(_Stamp, caching.UserWideCacheLocator):
+        pass
+
+    class _UserDir(_Stamp, caching.UserProvidedCacheLocator):
+        pass
+
+    class _Impl(caching.CompileResultCacheImpl):
+        _locator_classes = [_UserDir, _InTree, _UserWide]  # noqa: RUF012
+
+    class _Cache(caching.FunctionCache):
+        _impl_class = _Impl
+
+    return _Cache
+
+
+def njit_cached(func: F, **options: Any) -> F:
+    """``numba.njit(**options)(func)`` with the dependency-aware on-disk cache.
+
+    Falls back to numba's own ``cache=True`` if its (private) caching classes change.
+    """
+    import numba
+
+    try:
+        dispatcher = numba.njit(**options)(func)
+        dispatcher._cache = _cache_class()(func)
+    except Exception:  # numba internals moved: plain file-stamp caching
+        dispatcher = numba.njit(cache=True, **options)(func)
+    return dispatcher  # type: ignore[no-any-return]

@@ -68,11 +68,16 @@ def _es_kpa(t_c: Real) -> Real:
 
 
 @jitable
+def _es_slope_from_es(t_c: Real, es: Real) -> Real:
+    """Slope d e_s / dT (kPa K-1) at ``t_c`` (degC) given ``es = _es_kpa(t_c)`` (no exp)."""
+    b = 257.14 + t_c
+    return es * (-t_c / (234.5 * b) + (18.678 - t_c / 234.5) * 257.14 / (b * b))
+
+
+@jitable
 def _es_slope_kpa_k(t_c: Real) -> Real:
     """Slope d e_s / dT (kPa K-1) at ``t_c`` (degC), the exact derivative of :func:`_es_kpa`."""
-    b = 257.14 + t_c
-    df = -t_c / (234.5 * b) + (18.678 - t_c / 234.5) * 257.14 / (b * b)
-    return _es_kpa(t_c) * df
+    return _es_slope_from_es(t_c, _es_kpa(t_c))
 
 
 @jitable

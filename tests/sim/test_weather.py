@@ -37,7 +37,7 @@ def test_zenith_agrees_with_nrel_spa_in_solar_time() -> None:
     lat, lon = 25.8, -80.27
     times = pd.date_range("2001-01-01", "2001-12-31 23:40", freq="20min", tz="UTC")
     spa = pvlib.solarposition.get_solarposition(times, lat, lon, method="nrel_numpy")
-    doy = times.dayofyear.to_numpy(dtype=float)
+    doy = times.day_of_year.to_numpy(dtype=float)
     eot_min = pvlib.solarposition.equation_of_time_spencer71(doy)
     solar_hour = np.mod(times.hour + times.minute / 60.0 + lon / 15.0 + eot_min / 60.0, 24.0)
     ours = np.rad2deg(np.arccos(wx.cos_zenith(lat, doy, solar_hour)))

@@ -1,0 +1,123 @@
+"""The numba and numpy drivers agree; runs are deterministic in their seed; bad input fails."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from hierfedcea.errors import ConfigError
+from hierfedcea.sim.fleet import make_fleet
+from hierfedcea.sim.oracle import oracle_policy
+from hierfedcea.sim.policies import FixedGainPolicy, MLPPolicy, ScaledPolicy, default_policy
+from hierfedcea.sim.simulate import evaluate, simulate
+
+
+def _mixed_policies(facs):  # type: ignore[no-untyped-def]
+    rng = np.random.default_rng(0)
+    oracle0 = oracle_policy(facs[0])
+    return [
+        oracle0,
+        # small weights: gains that vary a little with the operating point, a stable loop
+        MLPPolicy(
+            rng.normal(0, 0.1, (3, 7)),
+            rng.normal(0, 0.1, 3),
+            rng.normal(0, 0.1, (3, 3)),
+            rng.normal(0, 0.1, 3),
+        ),
+        default_policy(facs[2]),
+        ScaledPolicy((lambda x: 0.8 * oracle_policy(facs[3])(x)), (1.0, 2.0, 0.5)),  # Python-side
+        ScaledPolicy.uniform(oracle_policy(facs[4]), 0.7),
+        default_policy(facs[5]),
+        default_policy(facs[6]),
+    ]
+
+
+def test_numba_and_numpy_paths_agree_to_round_off() -> None:
+    """Records, traces, ledger and end state: rtol 1e-9 (atol 1e-9 x the channel's scale).
+
+    The numba kernel is compiled with fastmath and uses libm's exp where numpy uses its own
+    SIMD exp, so results differ in the last bits (about 1e-10 relative here).  That holds for
+    stable closed loops.  A chaotic one amplifies round-off like any floating-point simulation:
+    an MLP with large random weights that makes humidifier and vents fight, or the oracle in
+    a cold-climate greenhouse in winter (venting cold air first cools, lowering VPD, then
+    dries, raising it: an inverse response that, with high gains and saturations, turns the
+    loop chaotic) diverge after hours at the 1e-3 level.
+    """
+    fleet = make_fleet(30, "full", seed=0)
+    # all five equipment profiles (two greenhouses) and every kind of policy; stable loops
+    facs = [fleet[i] for i in (0, 7, 18, 26, 14, 13, 27)]
+    pols = _mixed_policies(facs)
+    kw = {"days": 0.25, "seed": 7, "trace_every_s": 60.0, "ledger": True}
+    fast = simulate(facs, pols, backend="numba", **kw)
+    ref = simulate(facs, pols, backend="numpy", **kw)
+    for a, b in zip(fast.records, ref.records, strict=True):
+        da, db = a.as_dict(), b.as_dict()
+        for key, value in da.items():
+            if isinstance(value, float):
+                assert value == pytest.approx(db[key], rel=1e-9, abs=1e-12, nan_ok=True), key
+            else:
+                assert value == db[key], key
+    assert fast.traces is not None
+    assert ref.traces is not None
+    assert fast.traces.data.shape == ref.traces.data.shape == (70, 360, len(fast.traces.names))
+    scale = np.abs(ref.traces.data).max(axis=(0, 1))
+    err = np.abs(fast.traces.data - ref.traces.data) / (scale + 1e-300)
+    worst = np.unravel_index(np.argmax(err), err.shape)
+    assert err.max() < 1e-9, (err.max(), ref.traces.names[worst[2]], worst)
+    np.testing.assert_allclose(fast.ledger, ref.ledger, rtol=1e-9, atol=1e-3)
+    np.testing.assert_allclose(fast.state, ref.state, rtol=1e-9, atol=1e-12)
+
+
+def test_same_seed_same_metrics_other_seed_differs() -> None:
+    facs = make_fleet(4, "full", seed=1)
+    pols = [oracle_policy(f) for f in facs]
+    a = evaluate(facs, pols, days=0.25, seed=3)
+    b = evaluate(facs, pols, days=0.25, seed=3)
+    c = evaluate(facs, pols, days=0.25, seed=4)
+    for ra, rb in zip(a, b, strict=True):
+        np.testing.assert_equal(ra.as_dict(), rb.as_dict())  # identical, NaN == NaN
+    assert [r.rmse_vpd_kpa for r in a] != [r.rmse_vpd_kpa for r in c]
+    # a record is a frozen dataclass with as_dict()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        a[0].rmse_vpd_kpa = 0.0  # type: ignore[misc]
+    assert a[0].as_dict()["facility_id"] == facs[0].facility_id
+
+
+def test_fractional_days_and_start_day() -> None:
+    fac = make_fleet(1, "iid", seed=0)
+    rec = evaluate(fac, [oracle_policy(fac[0])], days=0.25, seed=0, start_day=180)[0]
+    assert rec.days == 0.25
+    assert 0.0 < rec.rmse_vpd_kpa < 0.5
+    assert rec.n_setpoint_steps >= 0
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"days": -1.0}, "days"),
+        ({"days": 0.0}, "days"),
+        ({"seed": -2}, "seed"),
+        ({"backend": "gpu"}, "backend"),
+        ({"gain_update_s": 15.0}, "gain_update_s"),
+        ({"trace_every_s": 5.0}, "trace_every_s"),
+    ],
+)
+def test_bad_simulation_arguments_name_the_value(kwargs: dict, match: str) -> None:  # type: ignore[type-arg]
+    facs = make_fleet(1)
+    args = {"days": 0.1, "seed": 0, **kwargs}
+    with pytest.raises(ConfigError, match=match):
+        simulate(facs, [FixedGainPolicy(1.0, 0.001, 0.0)], **args)
+
+
+def test_policy_count_and_bad_policy_outputs_are_rejected() -> None:
+    facs = make_fleet(2)
+    with pytest.raises(ConfigError, match="one policy per facility"):
+        evaluate(facs, [FixedGainPolicy(1.0, 0.0, 0.0)], days=0.1)
+    with pytest.raises(ConfigError, match="F01"):
+        evaluate(
+            facs, [FixedGainPolicy(1.0, 0.0, 0.0), lambda x: np.full((len(x), 3), np.nan)], days=0.1
+        )
+    with pytest.raises(ConfigError, match="not callable"):
+        evaluate(facs, [FixedGainPolicy(1.0, 0.0, 0.0), 3.0], days=0.1)  # type: ignore[list-item]
