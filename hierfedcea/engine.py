@@ -139,6 +139,8 @@ class MultiplexRunner:
         Seconds between polls for replies.
     checkpoint_every : int
         Save checkpointable strategies every this many rounds (0: only at the end).
+    bytes_every : int
+        Size every message every this many rounds, and in round 1 and the last.
     progress : callable, optional
         ``f(round, max_round, jobs, seconds)`` called after each round (progress display).
     """
@@ -151,6 +153,7 @@ class MultiplexRunner:
         round_timeout: float = 600.0,
         pull_interval: float = 0.01,
         checkpoint_every: int = 10,
+        bytes_every: int = 1,
         progress: Callable[[int, int, Sequence[Job], float], None] | None = None,
     ) -> None:
         names = [j.name for j in jobs]
@@ -161,6 +164,7 @@ class MultiplexRunner:
         self.round_timeout = round_timeout
         self.pull_interval = pull_interval
         self.checkpoint_every = checkpoint_every
+        self.bytes_every = bytes_every
         self.progress = progress
 
     # ------------------------------------------------------------------ exchange
@@ -236,6 +240,8 @@ class MultiplexRunner:
         max_round = max((j.num_rounds for j in self.jobs), default=0)
         first = min((j.start_round for j in self.jobs), default=1)
         for server_round in range(first, max_round + 1):
+            if not any(j.failed is None for j in self.jobs):
+                break  # every job failed: nothing left to run
             t0 = time.perf_counter()
 
             def build(job: Job, r: int = server_round) -> Iterable[Message]:
@@ -261,10 +267,18 @@ class MultiplexRunner:
         elapsed: float,
     ) -> None:
         per_facility = {_facility_of(r): _metrics_of(r) for r in replies}
+        sized = server_round in (1, job.num_rounds) or server_round % self.bytes_every == 0
+        node_facility = {r.metadata.src_node_id: _facility_of(r) for r in replies}
         bytes_down = {
-            str(m.metadata.dst_node_id): content_bytes(m.content) for m in sent if m.has_content()
+            node_facility.get(m.metadata.dst_node_id, f"node-{m.metadata.dst_node_id}"): (
+                content_bytes(m.content)
+            )
+            for m in sent
+            if sized and m.has_content()
         }
-        bytes_up = {_facility_of(r): content_bytes(r.content) for r in replies if r.has_content()}
+        bytes_up = {
+            _facility_of(r): content_bytes(r.content) for r in replies if sized and r.has_content()
+        }
         try:
             arrays, metrics = job.strategy.aggregate_train(server_round, replies)
         except Exception as err:
@@ -300,7 +314,15 @@ class MultiplexRunner:
             server_round % self.checkpoint_every == 0 or server_round == job.num_rounds
         )
         if due and isinstance(job.strategy, Checkpointable):
+            self._checkpoint(job)
+
+    def _checkpoint(self, job: Job) -> None:
+        """Save a checkpointable strategy's state; a failure is logged, not fatal."""
+        assert isinstance(job.strategy, Checkpointable)
+        try:
             job.strategy.save_state(job.recorder.directory / "checkpoint")
+        except OSError as err:
+            log(WARNING, "job %s: checkpoint failed (%s); the run goes on", job.name, err)
 
     def _final_evaluation(self, max_round: int) -> None:
         final_round = max_round + 1
@@ -325,7 +347,7 @@ class MultiplexRunner:
                 job.fail("aggregate_evaluate", err)
                 continue
             if isinstance(job.strategy, Checkpointable):
-                job.strategy.save_state(job.recorder.directory / "checkpoint")
+                self._checkpoint(job)
             job.recorder.write_final(
                 {
                     "rounds": job.num_rounds,

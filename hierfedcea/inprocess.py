@@ -4,7 +4,8 @@ For fast tests and debugging of strategies and ClientApps without Ray or a Super
 Each node has its own :class:`flwr.app.Context` (node config with ``partition-id`` and
 ``num-partitions`` as in simulation, and a persistent ``state``), so client state carries
 over between rounds exactly as in Flower's simulation engine. Messages are answered in
-push order; ``drop`` and ``tamper`` hooks let tests lose or corrupt replies.
+push order; a ClientApp that raises yields an error reply (as in Flower); the ``tamper`` hook
+lets tests lose or corrupt replies.
 """
 
 from __future__ import annotations
@@ -13,13 +14,16 @@ import uuid
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
-from flwr.app import Context, Message, RecordDict
+from flwr.app import Context, Error, Message, RecordDict
 from flwr.clientapp import ClientApp
 from flwr.serverapp import Grid
 from flwr.supercore.run import Run
 from flwr.supercore.task_identity import TaskIdentity
 
-__all__ = ["InProcessGrid"]
+__all__ = ["CLIENT_APP_RAISED_EXCEPTION", "InProcessGrid"]
+
+#: Error code of a reply whose ClientApp raised (Flower uses its own codes; any int works).
+CLIENT_APP_RAISED_EXCEPTION = 1
 
 ClientFn = Callable[[Message, Context], Message]
 
@@ -109,7 +113,12 @@ class InProcessGrid(Grid):
             msg.metadata.__dict__["_message_id"] = str(uuid.uuid4())
             self.pushed.append(msg)
             context = self.contexts[msg.metadata.dst_node_id]
-            reply = self.client(msg, context)
+            try:
+                reply = self.client(msg, context)
+            except Exception as err:  # as Flower does: a failing ClientApp sends an error reply
+                reply = Message(
+                    Error(code=CLIENT_APP_RAISED_EXCEPTION, reason=repr(err)), reply_to=msg
+                )
             if self.tamper is not None:
                 tampered = self.tamper(msg.metadata.dst_node_id, reply)
                 if tampered is None:

@@ -34,7 +34,6 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 from torch import nn
-from torch.nn.utils import skip_init
 
 from hierfedcea.errors import TierMapError
 from hierfedcea.tiers import Tier, TierMap
@@ -82,11 +81,13 @@ class PIDMLP(nn.Module):
 
     def __init__(self, generator: torch.Generator | None = None) -> None:
         super().__init__()
-        # skip_init: no draw from torch's global RNG (the weights come from ``generator``)
-        self.phys = skip_init(nn.Linear, _NUM_ENV, NUM_HIDDEN)
-        self.err = skip_init(nn.Linear, NUM_FEATURES - _NUM_ENV, NUM_HIDDEN, bias=False)
-        self.out_pi = skip_init(nn.Linear, NUM_HIDDEN, 2)
-        self.out_d = skip_init(nn.Linear, NUM_HIDDEN, 1)
+        # built on the meta device, then materialised: no draw from torch's global RNG (the
+        # weights come from ``generator``) and no wasted default initialisation
+        self.phys = nn.Linear(_NUM_ENV, NUM_HIDDEN, device="meta")
+        self.err = nn.Linear(NUM_FEATURES - _NUM_ENV, NUM_HIDDEN, bias=False, device="meta")
+        self.out_pi = nn.Linear(NUM_HIDDEN, 2, device="meta")
+        self.out_d = nn.Linear(NUM_HIDDEN, 1, device="meta")
+        self.to_empty(device="cpu")
         self._init(generator)
 
     @torch.no_grad()
@@ -94,15 +95,19 @@ class PIDMLP(nn.Module):
         generator = generator if generator is not None else torch.Generator().manual_seed(0)
         hidden = 1.0 / np.sqrt(NUM_FEATURES)
         out = 1.0 / np.sqrt(NUM_HIDDEN)
-        for p, bound in (
+        targets = (
             (self.phys.weight, hidden),
             (self.phys.bias, hidden),
             (self.err.weight, hidden),
             (self.out_pi.weight, out),
             (self.out_pi.bias, out),
             (self.out_d.weight, out),
-        ):
-            p.copy_((torch.rand(p.shape, generator=generator) * 2.0 - 1.0) * bound)
+        )
+        draws = torch.rand(sum(p.numel() for p, _ in targets), generator=generator) * 2.0 - 1.0
+        offset = 0
+        for p, bound in targets:
+            p.copy_(draws[offset : offset + p.numel()].view(p.shape) * bound)
+            offset += p.numel()
         self.out_d.bias.zero_()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -132,7 +137,7 @@ def load_arrays(model: nn.Module, arrays: Mapping[str, NDArray[np.generic]]) -> 
     for name, value in arrays.items():
         if name not in params:
             raise TierMapError(f"{name!r} is not a parameter of {type(model).__name__}")
-        tensor = torch.as_tensor(np.asarray(value), dtype=params[name].dtype)
+        tensor = torch.as_tensor(np.array(value, copy=True), dtype=params[name].dtype)
         if tensor.shape != params[name].shape:
             raise TierMapError(
                 f"parameter {name!r} has shape {tuple(params[name].shape)}, "
@@ -141,9 +146,16 @@ def load_arrays(model: nn.Module, arrays: Mapping[str, NDArray[np.generic]]) -> 
         params[name].copy_(tensor)
 
 
-def paper_view(model: PIDMLP) -> dict[str, NDArray[np.float64]]:
-    """Return the paper's ``W1`` (3, 7), ``b1`` (3,), ``W2`` (3, 3), ``b2`` (3,) of ``model``."""
-    a = {k: v.astype(np.float64) for k, v in state_arrays(model).items()}
+def paper_view(model: PIDMLP | Mapping[str, NDArray[np.generic]]) -> dict[str, NDArray[np.float64]]:
+    """Return the paper's ``W1`` (3, 7), ``b1`` (3,), ``W2`` (3, 3), ``b2`` (3,).
+
+    Parameters
+    ----------
+    model : PIDMLP or mapping of str to ndarray
+        The model, or its parameters by name (as :func:`state_arrays` gives them).
+    """
+    arrays = state_arrays(model) if isinstance(model, nn.Module) else model
+    a = {k: np.asarray(v, dtype=np.float64) for k, v in arrays.items()}
     return {
         "W1": np.concatenate([a["phys.weight"], a["err.weight"]], axis=1),
         "b1": a["phys.bias"],

@@ -11,21 +11,24 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from logging import INFO
 from pathlib import Path
 
-from flwr.app import Context
+from flwr.app import ConfigRecord, Context, Message, MessageType, RecordDict
 from flwr.serverapp import Grid, ServerApp
 from flwr.supercore import log
 
+from hierfedcea.clients.facility import facility_of
 from hierfedcea.config import RunConfig, from_run_config, to_run_config
 from hierfedcea.engine import Job, MultiplexRunner
 from hierfedcea.errors import ConfigError
 from hierfedcea.progress import RoundPrinter
 from hierfedcea.results import JobRecorder, atomic_write_json
+from hierfedcea.strategies.records import FACILITY_RECORD, config_str
 from hierfedcea.strategies.registry import build_strategy
 
-__all__ = ["app", "job_name", "output_root", "run_jobs"]
+__all__ = ["app", "identify_nodes", "job_name", "output_root", "run_jobs"]
 
 app = ServerApp()
 
@@ -37,6 +40,8 @@ def job_name(cfg: RunConfig) -> str:
     name = f"{cfg.strategy.name}-{cfg.fleet.heterogeneity}-seed{cfg.seed}"
     if cfg.attack.kind != "none":
         name += f"-{cfg.attack.kind}{round(cfg.attack.fraction * 100)}"
+    if cfg.coldstart.facility >= 0:
+        name += f"-join{cfg.coldstart.facility}at{cfg.coldstart.join_round}"
     return name
 
 
@@ -62,12 +67,47 @@ def _wait_for_nodes(grid: Grid, expected: int) -> list[int]:
     return nodes
 
 
+def identify_nodes(grid: Grid, nodes: list[int], timeout: float) -> dict[str, int]:
+    """Ask every node which facility it is: ``{facility id: node id}``."""
+    queries = [
+        Message(
+            content=RecordDict({"config": ConfigRecord({"job-index": 0, "server-round": 0})}),
+            message_type=MessageType.QUERY,
+            dst_node_id=n,
+        )
+        for n in nodes
+    ]
+    found: dict[str, int] = {}
+    for reply in grid.send_and_receive(queries, timeout=timeout):
+        if reply.has_error() or not reply.has_content():
+            continue
+        fid = config_str(reply.content.config_records.get(FACILITY_RECORD), "facility-id")
+        if fid is not None:
+            found[fid] = reply.metadata.src_node_id
+    return found
+
+
+def _late_joiner(
+    job_cfg: RunConfig, nodes: list[int], identities: dict[str, int]
+) -> Callable[[int], set[int] | None] | None:
+    """``active_nodes`` for a job with a late joiner: everyone but it before its round."""
+    cs = job_cfg.coldstart
+    if cs.facility < 0:
+        return None
+    fid = facility_of(job_cfg, cs.facility).facility_id
+    if fid not in identities:
+        raise ConfigError(f"no node answered as the late joiner {fid!r} (coldstart.facility)")
+    others = set(nodes) - {identities[fid]}
+    return lambda server_round: others if server_round < cs.join_round else None
+
+
 def run_jobs(grid: Grid, cfg: RunConfig, *, echo: bool = True) -> Path:
     """Run every job of ``cfg`` over ``grid``; return the run's output directory."""
     pull = getattr(grid, "pull_interval", None)
     if pull is not None:
         grid.pull_interval = cfg.engine.pull_interval  # type: ignore[attr-defined]
-    jobs_cfg = cfg.job_list()
+    entries = cfg.job_entries()
+    jobs_cfg = [c for _, c in entries]
     for job_cfg in jobs_cfg:
         if job_cfg.fleet.num_facilities != cfg.fleet.num_facilities:
             raise ConfigError(
@@ -77,9 +117,14 @@ def run_jobs(grid: Grid, cfg: RunConfig, *, echo: bool = True) -> Path:
     nodes = _wait_for_nodes(grid, cfg.fleet.num_facilities)
     root = output_root(cfg)
     root.mkdir(parents=True, exist_ok=True)
-    names = [job_name(c) for c in jobs_cfg]
+    names = [given or job_name(c) for given, c in entries]
     if len(set(names)) != len(names):
         names = [f"{n}-j{i}" for i, n in enumerate(names)]
+    identities = (
+        identify_nodes(grid, nodes, cfg.engine.round_timeout)
+        if any(c.coldstart.facility >= 0 for c in jobs_cfg)
+        else {}
+    )
     jobs = []
     for index, (name, job_cfg) in enumerate(zip(names, jobs_cfg, strict=True)):
         strategy, initial = build_strategy(job_cfg, len(nodes))
@@ -93,6 +138,7 @@ def run_jobs(grid: Grid, cfg: RunConfig, *, echo: bool = True) -> Path:
                 initial_arrays=initial,
                 num_rounds=job_cfg.num_server_rounds,
                 recorder=recorder,
+                active_nodes=_late_joiner(job_cfg, nodes, identities),
             )
         )
     log(INFO, "hierfedcea: %d job(s), %d facilities, writing to %s", len(jobs), len(nodes), root)
@@ -103,6 +149,7 @@ def run_jobs(grid: Grid, cfg: RunConfig, *, echo: bool = True) -> Path:
         round_timeout=cfg.engine.round_timeout,
         pull_interval=cfg.engine.pull_interval,
         checkpoint_every=cfg.engine.checkpoint_every,
+        bytes_every=cfg.engine.bytes_every,
         progress=printer,
     )
     t0 = time.perf_counter()

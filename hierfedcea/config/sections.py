@@ -190,18 +190,18 @@ class EvalConfig:
     ----------
     round_hours : float
         Simulated hours of the short closed-loop evaluation each facility runs every round.
-    round_start_day : float
+    round_start_day : int
         Day (from the facility's season start) at which the per-round evaluation begins.
     final_days : float
         Simulated days of the final evaluation (paper: 180).
-    final_start_day : float
+    final_start_day : int
         Day at which the final evaluation begins.
     """
 
     round_hours: float = 6.0
-    round_start_day: float = 10.0
+    round_start_day: int = 10
     final_days: float = 180.0
-    final_start_day: float = 10.0
+    final_start_day: int = 10
 
     def __post_init__(self) -> None:
         require(self.round_hours >= 0, f"round_hours must be >= 0. Found {self.round_hours!r}")
@@ -288,11 +288,15 @@ class EngineConfig:
         Seconds to wait for a round's replies before going on without the missing ones.
     checkpoint_every : int
         Save the strategies' state every this many rounds (0: only at the end).
+    bytes_every : int
+        Measure the serialized size of every message every this many rounds (and in round 1
+        and the last); sizing a message costs ~0.3 ms (Flower hashes its object tree).
     """
 
     pull_interval: float = 0.01
     round_timeout: float = 600.0
     checkpoint_every: int = 10
+    bytes_every: int = 1
 
     def __post_init__(self) -> None:
         require(self.pull_interval > 0, f"pull_interval must be > 0. Found {self.pull_interval!r}")
@@ -301,3 +305,4 @@ class EngineConfig:
             self.checkpoint_every >= 0,
             f"checkpoint_every must be >= 0. Found {self.checkpoint_every!r}",
         )
+        require(self.bytes_every >= 1, f"bytes_every must be >= 1. Found {self.bytes_every!r}")

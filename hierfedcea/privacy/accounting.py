@@ -75,8 +75,12 @@ __all__ = [
 
 #: Name of the joint mechanism in reports.
 JOINT = "joint"
-#: RDP orders (dp-accounting's defaults).
-RDP_ORDERS: tuple[float, ...] = tuple(float(a) for a in rdp_lib.DEFAULT_RDP_ORDERS)
+#: RDP orders: dp-accounting's defaults from 1.5 up. Its series for the fractional orders
+#: 1.1-1.4 does not converge at small noise multipliers (it then drops them itself, logging a
+#: warning per order and per call); the epsilon bound is a minimum over orders, so a subset
+#: of orders is still a valid bound, and those orders only matter for epsilons far above any
+#: this project uses.
+RDP_ORDERS: tuple[float, ...] = tuple(float(a) for a in rdp_lib.DEFAULT_RDP_ORDERS if a >= 1.5)
 #: PLD value discretisation interval (see the module docstring).
 PLD_DISCRETIZATION = 1e-3
 

@@ -228,6 +228,7 @@ class HierFedCEA(Strategy):
     # ------------------------------------------------------------------ state
     def save_state(self, directory: Path) -> None:
         """Save the whole state (round, tiers, cluster models, assignment) atomically."""
+        Path(directory).mkdir(parents=True, exist_ok=True)
         self._require_state().save(Path(directory) / _STATE_FILE)
 
     def load_state(self, directory: Path) -> int:

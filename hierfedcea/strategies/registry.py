@@ -21,6 +21,7 @@ from hierfedcea.methods import tier_map_for
 from hierfedcea.model import PIDMLP, state_arrays
 from hierfedcea.strategies.hierfedcea import HierFedCEA
 from hierfedcea.strategies.local import LocalOnly
+from hierfedcea.strategies.records import arrays_to_record
 from hierfedcea.strategies.reference import PhysicsReference
 from hierfedcea.strategies.scaffold import Scaffold
 
@@ -78,4 +79,9 @@ def build_strategy(cfg: RunConfig, num_nodes: int) -> tuple[Strategy, ArrayRecor
             f"{cfg.strategy.name!r} is not a federated strategy; known: {sorted(STRATEGY_BUILDERS)}"
         ) from None
     arrays = state_arrays(initial_model(cfg))
-    return builder(cfg, num_nodes), shared_record(arrays, tier_map_for(cfg))
+    strategy = builder(cfg, num_nodes)
+    if isinstance(strategy, HierFedCEA):
+        # it keeps the tiers itself and needs every parameter's shape (the local tier's too);
+        # it never sends this record as such
+        return strategy, arrays_to_record(arrays)
+    return strategy, shared_record(arrays, tier_map_for(cfg))

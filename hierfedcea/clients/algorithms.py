@@ -1,0 +1,422 @@
+"""What a facility does with a message, per method: tiered training, SCAFFOLD, Per-FedAvg.
+
+Every method's facility step has the same skeleton (:class:`TieredClient`): assemble the
+model from the received shared tiers and the facility's own local tier, evaluate that
+*deployed* model in closed loop (the per-round metric), run the local round, remember the
+local tier and the privacy ledger, and reply with the shared tiers only. SCAFFOLD and
+Per-FedAvg change only the local round (and Per-FedAvg the deployed model). The local
+rounds are built from :class:`hierfedcea.training.LocalTrainer` steps, so DP-SGD clipping,
+noise and accounting are identical for every method.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+from flwr.app import ArrayRecord, Context, Message, MetricRecord, RecordDict
+from numpy.typing import NDArray
+
+from hierfedcea.clients.facility import (
+    FacilityData,
+    evaluate_model,
+    facility_data,
+    facility_of,
+    train_generator,
+)
+from hierfedcea.clients.protocol import (
+    FACILITY_RECORD,
+    facility_record,
+    received_parameters,
+    shared_record,
+)
+from hierfedcea.clients.state import FacilityState, load_state, save_state
+from hierfedcea.config import RunConfig
+from hierfedcea.core.attacks import corrupt_parameters
+from hierfedcea.methods import method_spec, tier_map_for
+from hierfedcea.model import PIDMLP, state_arrays
+from hierfedcea.privacy.calibration import PrivacyPlan, plan_privacy
+from hierfedcea.privacy.config import PrivacyConfig
+from hierfedcea.strategies.records import arrays_to_record, record_to_arrays
+from hierfedcea.strategies.registry import initial_model
+from hierfedcea.strategies.scaffold import CONTROL_RECORD, DELTA_CONTROL_RECORD
+from hierfedcea.tiers import SHARED_TIERS, Tier, TierMap, record_key
+from hierfedcea.training import LocalTrainer, LocalTrainResult
+from hierfedcea.training.baselines import perfedavg_round, scaffold_round
+
+__all__ = ["CLIENT_ALGORITHMS", "Call", "PerFedAvgClient", "ScaffoldClient", "TieredClient"]
+
+Arrays = dict[str, NDArray[np.generic]]
+
+
+@dataclass
+class Call:
+    """One message to one facility, with everything derived from it.
+
+    Attributes
+    ----------
+    msg, context : Message, Context
+        As Flower delivered them.
+    cfg : RunConfig
+        The job's configuration.
+    job : int
+        Job index.
+    index : int
+        The facility's index in the fleet.
+    server_round : int
+        Round number from the server.
+    """
+
+    msg: Message
+    context: Context
+    cfg: RunConfig
+    job: int
+    index: int
+    server_round: int
+
+    @property
+    def tier_map(self) -> TierMap:
+        """The method's tier map."""
+        return tier_map_for(self.cfg)
+
+    @property
+    def proximal_mu(self) -> float:
+        """Mu as sent by the server (FedProx protocol); 0 if absent."""
+        config = self.msg.content.config_records.get("config")
+        return float(config.get("proximal-mu", 0.0)) if config is not None else 0.0  # type: ignore[arg-type]
+
+
+def data_days(call: Call) -> float | None:
+    """Days of local data this round: a late joiner's history grows; others use the window."""
+    cs = call.cfg.coldstart
+    if call.index != cs.facility:
+        return None
+    return max(cs.days_per_round, cs.data_days(call.server_round, call.cfg.fleet.data_days))
+
+
+def local_data(call: Call) -> FacilityData:
+    """The facility's local dataset for this round."""
+    return facility_data(call.cfg, call.index, data_days(call))
+
+
+def planning_examples(call: Call) -> int:
+    """N the privacy plan is calibrated with: a late joiner's first (smallest) dataset.
+
+    Its sampling rate q = B / n only falls as its data grows, so noise calibrated at the
+    first round's q is conservative for every later round (the ledger records the real q).
+    """
+    cs = call.cfg.coldstart
+    if call.index == cs.facility:
+        return facility_data(
+            call.cfg, call.index, min(cs.days_per_round, call.cfg.fleet.data_days)
+        ).num_train
+    return facility_data(call.cfg, call.index).num_train
+
+
+# ---------------------------------------------------------------------------- shared caches
+@lru_cache(maxsize=64)
+def _initial_arrays(seed: int) -> dict[str, NDArray[np.float32]]:
+    cfg = RunConfig(seed=seed)
+    return state_arrays(initial_model(cfg))
+
+
+def _plan(cfg: RunConfig, tier_map: TierMap, num_examples: int) -> PrivacyPlan | None:
+    """The facility's privacy plan; shared by every job with the same privacy settings."""
+    if method_spec(cfg.strategy.name).tier_map == "local" or cfg.privacy.mode == "none":
+        return None  # Local-Only releases nothing, so there is nothing to protect
+    return _calibrated(
+        cfg.privacy,
+        tier_map.tiers_present,
+        cfg.num_server_rounds,
+        num_examples,
+        cfg.training.batch_size,
+        cfg.training.local_steps,
+        cfg.fleet.num_facilities,
+    )
+
+
+@lru_cache(maxsize=256)
+def _calibrated(
+    privacy: PrivacyConfig,
+    tiers: tuple[Tier, ...],
+    rounds: int,
+    num_examples: int,
+    batch_size: int,
+    steps: int,
+    num_facilities: int,
+) -> PrivacyPlan:
+    return plan_privacy(
+        privacy,
+        tiers,
+        rounds=rounds,
+        num_examples=num_examples,
+        batch_size=batch_size,
+        steps_per_round=steps,
+        num_facilities=num_facilities,
+    )
+
+
+@lru_cache(maxsize=256)
+def _trainer(
+    tier_map: TierMap, plan: PrivacyPlan | None, batch_size: int, lr: float, mu: float
+) -> LocalTrainer:
+    """One model + trainer per settings per worker process, re-loaded for every facility."""
+    model = PIDMLP()
+    return LocalTrainer(model, tier_map, privacy=plan, batch_size=batch_size, lr=lr, prox_mu=mu)
+
+
+@lru_cache(maxsize=64)
+def _attackers(num_facilities: int, fraction: float, seed: int) -> frozenset[int]:
+    count = round(fraction * num_facilities)
+    rng = np.random.default_rng([seed, 0xBAD])
+    return frozenset(int(i) for i in rng.permutation(num_facilities)[:count])
+
+
+# ---------------------------------------------------------------------------- tiered
+class TieredClient:
+    """HierFedCEA, FedAvg, FedProx, FedPer, Local-Only and the robust-aggregation baselines."""
+
+    def deployed(self, call: Call, fs: FacilityState, received: Arrays) -> Arrays:
+        """The model the facility controls with: received shared tiers + its local tier."""
+        return self._full(call, fs, received)
+
+    def _full(self, call: Call, fs: FacilityState, received: Arrays) -> Arrays:
+        tier_map = call.tier_map
+        unknown = set(received) - {n for t in SHARED_TIERS for n in tier_map.names(t)}
+        if unknown:
+            raise ValueError(
+                f"the server sent parameters outside the shared tiers: {sorted(unknown)}"
+            )
+        full: Arrays = dict(_initial_arrays(call.cfg.seed))
+        full.update(fs.local)
+        full.update(received)
+        return full
+
+    def trainer(self, call: Call) -> LocalTrainer:
+        """The cached trainer for this job's settings."""
+        plan = _plan(call.cfg, call.tier_map, planning_examples(call))
+        t = call.cfg.training
+        return _trainer(call.tier_map, plan, t.batch_size, t.lr, call.proximal_mu)
+
+    def local_round(
+        self, call: Call, trainer: LocalTrainer, fs: FacilityState, received: Arrays
+    ) -> tuple[LocalTrainResult, dict[str, ArrayRecord]]:
+        """E local steps (proximal, DP as configured); no extra records."""
+        data = local_data(call)
+        result = trainer.train(
+            data.X_train,
+            data.Y_train,
+            steps=call.cfg.training.local_steps,
+            prox_ref=received or None,
+            generator=train_generator(call.cfg, call.index, call.server_round),
+            ledger=fs.ledger,
+            server_round=call.server_round,
+        )
+        return result, {}
+
+    def train(self, call: Call) -> RecordDict:
+        """Handle a TRAIN message."""
+        t0 = time.perf_counter()
+        fs = load_state(call.context, call.job)
+        received = received_parameters(call.msg.content["arrays"])
+        data = local_data(call)
+        metrics: dict[str, float] = {}
+        if call.cfg.eval.round_hours > 0:
+            deployed = self.deployed(call, fs, received)
+            evals = evaluate_model(
+                call.cfg,
+                call.index,
+                deployed,
+                days=call.cfg.eval.round_hours / 24.0,
+                start_day=call.cfg.eval.round_start_day,
+                final=False,
+            )
+            metrics.update({f"eval.{k}": v for k, v in evals.items()})
+        trainer = self.trainer(call)
+        trainer.load(self._full(call, fs, received))
+        result, extra_records = self.local_round(call, trainer, fs, received)
+        new = state_arrays(trainer.model)
+        tier_map = call.tier_map
+        fs.local = {n: new[n] for n in tier_map.names(Tier.LOCAL)}
+        fs.local_steps += result.steps
+        fs.rounds += 1
+        fs.ledger = result.ledger
+        save_state(call.context, call.job, fs)
+        arrays = self._reply_arrays(call, received, new)
+        metrics.update(self._train_metrics(call, data.num_train, fs, result))
+        metrics["client-seconds"] = time.perf_counter() - t0
+        return self._content(call, arrays, metrics, extra_records)
+
+    def _reply_arrays(self, call: Call, received: Arrays, new: Mapping[str, Any]) -> ArrayRecord:
+        record = shared_record(new, call.tier_map)
+        attack = call.cfg.attack
+        if attack.kind == "none" or call.index not in _attackers(
+            call.cfg.fleet.num_facilities, attack.fraction, call.cfg.seed
+        ):
+            return record
+        keys = {record_key(call.tier_map.tier_of(n), n): n for n in received}
+        sent = {k: np.asarray(received[n]) for k, n in keys.items()}
+        trained = {k: v for k, v in record_to_arrays(record).items() if k in sent}
+        rng = np.random.default_rng([call.cfg.seed, call.index, call.server_round])
+        return arrays_to_record(corrupt_parameters(sent, trained, attack.core(), rng))
+
+    def _train_metrics(
+        self, call: Call, n: int, fs: FacilityState, result: LocalTrainResult
+    ) -> dict[str, float]:
+        out = {
+            "num-examples": float(n),
+            "local-steps": float(fs.local_steps),
+            "train-loss": float(result.mean_loss),
+            "facility-index": float(call.index),
+        }
+        if result.spend is not None:
+            out.update({f"privacy.{k}": float(v) for k, v in result.spend.as_metrics().items()})
+        return out
+
+    def _content(
+        self,
+        call: Call,
+        arrays: ArrayRecord,
+        metrics: Mapping[str, float],
+        extra: Mapping[str, ArrayRecord] | None = None,
+    ) -> RecordDict:
+        facility = facility_of(call.cfg, call.index)
+        content = RecordDict(
+            {
+                "arrays": arrays,
+                "metrics": MetricRecord(dict(metrics)),
+                FACILITY_RECORD: facility_record(facility.facility_id, facility.crop_family),
+            }
+        )
+        for key, record in (extra or {}).items():
+            content[key] = record
+        return content
+
+    def evaluate(self, call: Call) -> RecordDict:
+        """Handle the final EVALUATE message: the deployed model over the long horizon."""
+        t0 = time.perf_counter()
+        fs = load_state(call.context, call.job)
+        received = received_parameters(call.msg.content["arrays"])
+        data = local_data(call)
+        model = self.final_model(call, fs, received)
+        metrics = evaluate_model(
+            call.cfg,
+            call.index,
+            model,
+            days=call.cfg.eval.final_days,
+            start_day=call.cfg.eval.final_start_day,
+            final=True,
+        )
+        metrics["num-examples"] = float(data.num_train)
+        metrics["local-steps"] = float(fs.local_steps)
+        metrics["client-seconds"] = time.perf_counter() - t0
+        if fs.ledger is not None:
+            from hierfedcea.privacy.accounting import account
+
+            spend = account(fs.ledger, delta=call.cfg.privacy.delta)
+            metrics.update({f"privacy.{k}": float(v) for k, v in spend.as_metrics().items()})
+        return RecordDict(
+            {
+                "metrics": MetricRecord(metrics),
+                FACILITY_RECORD: facility_record(
+                    facility_of(call.cfg, call.index).facility_id,
+                    facility_of(call.cfg, call.index).crop_family,
+                ),
+            }
+        )
+
+    def final_model(self, call: Call, fs: FacilityState, received: Arrays) -> Arrays:
+        """The model evaluated at the end (the deployed one; personalised if configured)."""
+        model = self.deployed(call, fs, received)
+        plan = _plan(call.cfg, call.tier_map, planning_examples(call))
+        if plan is not None and plan.mode == "sample" and plan.config.local_tier == "after_release":
+            data = local_data(call)
+            trainer = self.trainer(call)
+            trainer.load(model)
+            result = trainer.personalize(
+                data.X_train,
+                data.Y_train,
+                steps=call.cfg.training.local_steps * 10,
+                generator=train_generator(call.cfg, call.index, call.server_round, stream=2),
+                ledger=fs.ledger,
+            )
+            fs.ledger = result.ledger
+            save_state(call.context, call.job, fs)
+            model = dict(state_arrays(trainer.model))
+        return model
+
+
+# ---------------------------------------------------------------------------- SCAFFOLD
+class ScaffoldClient(TieredClient):
+    """SCAFFOLD option II (:func:`hierfedcea.training.baselines.scaffold_round`)."""
+
+    def local_round(
+        self, call: Call, trainer: LocalTrainer, fs: FacilityState, received: Arrays
+    ) -> tuple[LocalTrainResult, dict[str, ArrayRecord]]:
+        """E corrected steps; the reply also carries Δc_k; c_k stays in the facility's state."""
+        data = local_data(call)
+        c_rec = call.msg.content.array_records.get(CONTROL_RECORD)
+        result, new_c_k, delta_c = scaffold_round(
+            trainer,
+            data.X_train,
+            data.Y_train,
+            x=received,
+            c=received_parameters(c_rec) if c_rec is not None else {},
+            c_k=fs.extra or None,
+            steps=call.cfg.training.local_steps,
+            generator=train_generator(call.cfg, call.index, call.server_round),
+            ledger=fs.ledger,
+            server_round=call.server_round,
+        )
+        fs.extra = dict(new_c_k)
+        record = arrays_to_record({record_key(Tier.GLOBAL, n): v for n, v in delta_c.items()})
+        return result, {DELTA_CONTROL_RECORD: record}
+
+
+# ---------------------------------------------------------------------------- Per-FedAvg
+class PerFedAvgClient(TieredClient):
+    """Per-FedAvg, first order (:func:`hierfedcea.training.baselines.perfedavg_round`)."""
+
+    def local_round(
+        self, call: Call, trainer: LocalTrainer, fs: FacilityState, received: Arrays
+    ) -> tuple[LocalTrainResult, dict[str, ArrayRecord]]:
+        """E meta-steps, each two private gradient steps."""
+        data = local_data(call)
+        result = perfedavg_round(
+            trainer,
+            data.X_train,
+            data.Y_train,
+            steps=call.cfg.training.local_steps,
+            generator=train_generator(call.cfg, call.index, call.server_round),
+            ledger=fs.ledger,
+            server_round=call.server_round,
+        )
+        return result, {}
+
+    def deployed(self, call: Call, fs: FacilityState, received: Arrays) -> Arrays:
+        """The received model after one plain gradient step on local data (not released)."""
+        data = local_data(call)
+        adapt = _trainer(
+            call.tier_map, None, call.cfg.training.batch_size, call.cfg.training.lr, 0.0
+        )
+        adapt.load(super().deployed(call, fs, received))
+        adapt.train(
+            data.X_train,
+            data.Y_train,
+            steps=1,
+            generator=train_generator(call.cfg, call.index, call.server_round, stream=1),
+            account_spend=False,
+        )
+        return dict(state_arrays(adapt.model))
+
+
+#: Facility algorithm of each method (:data:`hierfedcea.methods.METHODS` ``client`` column).
+CLIENT_ALGORITHMS: dict[str, TieredClient] = {
+    "tiered": TieredClient(),
+    "scaffold": ScaffoldClient(),
+    "perfedavg": PerFedAvgClient(),
+}

@@ -1,0 +1,86 @@
+"""The facility ClientApp: a simulated CEA facility answering train, evaluate and query.
+
+The facility is derived from the node's ``partition-id`` (simulation) or
+``facility-index`` (a deployment's ``--node-config``) and the job's configuration, which
+the facility rebuilds from the run's ``run_config`` and the ``job-index`` in each message.
+Its raw data and its local tier stay in this process and in ``context.state``; replies
+carry the shared tiers and metrics only.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import torch
+from flwr.app import Context, Message, RecordDict
+from flwr.clientapp import ClientApp
+
+from hierfedcea.clients.algorithms import CLIENT_ALGORITHMS, Call, TieredClient
+from hierfedcea.clients.facility import facility_of
+from hierfedcea.clients.protocol import FACILITY_RECORD, facility_record
+from hierfedcea.config import RunConfig, from_run_config
+from hierfedcea.errors import ConfigError
+from hierfedcea.methods import method_spec
+
+__all__ = ["app", "facility_index", "job_config"]
+
+app = ClientApp()
+
+
+@lru_cache(maxsize=32)
+def _job_configs(items: tuple[tuple[str, bool | int | float | str], ...]) -> tuple[RunConfig, ...]:
+    return tuple(from_run_config(dict(items)).job_list())
+
+
+def job_config(run_config: dict[str, bool | int | float | str], job: int) -> RunConfig:
+    """The configuration of job ``job`` of the run."""
+    jobs = _job_configs(tuple(sorted(run_config.items())))
+    if not 0 <= job < len(jobs):
+        raise ConfigError(f"job-index must be in [0, {len(jobs)}). Found {job!r}")
+    return jobs[job]
+
+
+def facility_index(context: Context) -> int:
+    """The facility this node simulates: ``facility-index`` or Flower's ``partition-id``."""
+    for key in ("facility-index", "partition-id"):
+        if key in context.node_config:
+            return int(context.node_config[key])
+    raise ConfigError(
+        f"node config has neither facility-index nor partition-id: {context.node_config}"
+    )
+
+
+def _call(msg: Message, context: Context) -> tuple[Call, TieredClient]:
+    if torch.get_num_threads() != 1:
+        torch.set_num_threads(1)  # one Ray worker per core; a 36-parameter model needs no more
+    config = msg.content.config_records.get("config")
+    job = int(config.get("job-index", 0)) if config is not None else 0  # type: ignore[arg-type]
+    server_round = int(config.get("server-round", 0)) if config is not None else 0  # type: ignore[arg-type]
+    cfg = job_config(dict(context.run_config), job)
+    call = Call(msg, context, cfg, job, facility_index(context), server_round)
+    return call, CLIENT_ALGORITHMS[method_spec(cfg.strategy.name).client]
+
+
+@app.train()
+def train(msg: Message, context: Context) -> Message:
+    """Evaluate the received model, train locally, reply with the shared tiers."""
+    call, algorithm = _call(msg, context)
+    return Message(algorithm.train(call), reply_to=msg)
+
+
+@app.evaluate()
+def evaluate(msg: Message, context: Context) -> Message:
+    """Closed-loop evaluation of the deployed model over the final horizon."""
+    call, algorithm = _call(msg, context)
+    return Message(algorithm.evaluate(call), reply_to=msg)
+
+
+@app.query()
+def query(msg: Message, context: Context) -> Message:
+    """Say who this facility is (facility id and crop family)."""
+    call, _ = _call(msg, context)
+    facility = facility_of(call.cfg, call.index)
+    content = RecordDict(
+        {FACILITY_RECORD: facility_record(facility.facility_id, facility.crop_family)}
+    )
+    return Message(content, reply_to=msg)

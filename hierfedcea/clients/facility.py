@@ -1,0 +1,165 @@
+"""A simulated facility: who it is, its local data, and closed-loop evaluation of a model.
+
+Everything here is derived deterministically from the job's configuration and the
+facility's index in the fleet (Flower's ``partition-id`` in simulation; ``facility-index``
+in a deployment's node config), so any Ray worker can serve any facility. Fleets and
+datasets are memoised per worker process (they are pure functions of their arguments);
+nothing is global state.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from hierfedcea.config import RunConfig
+from hierfedcea.errors import ConfigError
+from hierfedcea.model import PIDMLP, paper_view
+from hierfedcea.sim import Facility, MLPPolicy, evaluate, make_dataset, make_fleet
+from hierfedcea.sim.features import scale_features, scale_gains
+
+__all__ = [
+    "FacilityData",
+    "derived_seed",
+    "evaluate_model",
+    "facility_data",
+    "facility_of",
+    "train_generator",
+]
+
+#: Purposes of derived seeds (distinct streams from one job seed).
+_DATA, _EVAL, _TRAIN, _FINAL = 1, 2, 3, 4
+
+
+def derived_seed(seed: int, index: int, purpose: int, *extra: int) -> int:
+    """A 62-bit seed for ``purpose`` of facility ``index`` under job ``seed`` (SeedSequence)."""
+    entropy = [seed, index, purpose, *(e % 2**32 for e in extra)]
+    state = np.random.SeedSequence(entropy).generate_state(2, dtype=np.uint32)
+    return int((int(state[0]) << 30) ^ int(state[1]))
+
+
+@lru_cache(maxsize=64)
+def _fleet(num_facilities: int, heterogeneity: str, seed: int) -> tuple[Facility, ...]:
+    return make_fleet(num_facilities=num_facilities, heterogeneity=heterogeneity, seed=seed)
+
+
+def facility_of(cfg: RunConfig, index: int) -> Facility:
+    """Facility ``index`` of the job's fleet.
+
+    Raises
+    ------
+    ConfigError
+        If ``index`` is outside the fleet.
+    """
+    fleet = _fleet(cfg.fleet.num_facilities, cfg.fleet.heterogeneity, cfg.seed)
+    if not 0 <= index < len(fleet):
+        raise ConfigError(f"facility index must be in [0, {len(fleet)}). Found {index!r}")
+    return fleet[index]
+
+
+@dataclass(frozen=True)
+class FacilityData:
+    """A facility's scaled local data, split in time order (train first).
+
+    Attributes
+    ----------
+    X_train, Y_train, X_val, Y_val : torch.Tensor
+        Scaled features (n, 7) and scaled oracle gains (n, 3), float32.
+    """
+
+    X_train: torch.Tensor
+    Y_train: torch.Tensor
+    X_val: torch.Tensor
+    Y_val: torch.Tensor
+
+    @property
+    def num_train(self) -> int:
+        """Training examples n_k."""
+        return int(self.X_train.shape[0])
+
+
+def _tensor(a: NDArray[np.floating]) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
+
+
+@lru_cache(maxsize=256)
+def _data(
+    num_facilities: int,
+    heterogeneity: str,
+    seed: int,
+    index: int,
+    days: float,
+    val_fraction: float,
+) -> FacilityData:
+    fleet = _fleet(num_facilities, heterogeneity, seed)
+    dataset = make_dataset(fleet[index], days=days, seed=derived_seed(seed, index, _DATA))
+    train, val = dataset.split(val_fraction)
+    return FacilityData(
+        _tensor(scale_features(train.X)),
+        _tensor(scale_gains(train.Y)),
+        _tensor(scale_features(val.X)),
+        _tensor(scale_gains(val.Y)),
+    )
+
+
+def facility_data(cfg: RunConfig, index: int, days: float | None = None) -> FacilityData:
+    """The facility's local dataset (``days`` of history; default the config's window)."""
+    facility_of(cfg, index)  # validates the index
+    return _data(
+        cfg.fleet.num_facilities,
+        cfg.fleet.heterogeneity,
+        cfg.seed,
+        index,
+        float(cfg.fleet.data_days if days is None else days),
+        float(cfg.fleet.val_fraction),
+    )
+
+
+def evaluate_model(
+    cfg: RunConfig,
+    index: int,
+    model: PIDMLP | Mapping[str, NDArray[np.generic]],
+    *,
+    days: float,
+    start_day: int,
+    final: bool,
+) -> dict[str, float]:
+    """Closed-loop metrics of ``model``'s gains at facility ``index`` (same weather every call).
+
+    Parameters
+    ----------
+    model : PIDMLP or mapping of str to ndarray
+        The model or its parameters by name.
+    days : float
+        Simulated days (10-s steps, all the facility's zones).
+    start_day : int
+        Day of the facility's season at which the simulation starts.
+    final : bool
+        Use the final-evaluation noise stream (otherwise the per-round one, identical every
+        round so that rounds are comparable).
+    """
+    if days <= 0:
+        return {}
+    policy = MLPPolicy(**paper_view(model))
+    seed = derived_seed(cfg.seed, index, _FINAL if final else _EVAL)
+    (record,) = evaluate(
+        [facility_of(cfg, index)], [policy], days=days, seed=seed, start_day=start_day
+    )
+    return {k: float(v) for k, v in record.as_dict().items() if isinstance(v, int | float)}
+
+
+def train_generator(
+    cfg: RunConfig, index: int, server_round: int, stream: int = 0
+) -> torch.Generator:
+    """The seeded generator of a facility's local round (sampling and DP noise).
+
+    ``stream`` separates independent uses within one round (e.g. Per-FedAvg's adaptation).
+    """
+    return torch.Generator().manual_seed(
+        derived_seed(cfg.seed, index, _TRAIN, server_round, stream)
+    )

@@ -1,0 +1,119 @@
+"""The facility ClientApp behind an in-process Grid: what it sends, what it keeps."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from flwr.app import Message
+
+from hierfedcea.client_app import app as client_app
+from hierfedcea.clients.state import load_state
+from hierfedcea.config import RunConfig, to_run_config, with_overrides
+from hierfedcea.errors import ConfigError
+from hierfedcea.inprocess import InProcessGrid
+from hierfedcea.model import PAPER_TIER_MAP
+from hierfedcea.results import read_final, read_rounds
+from hierfedcea.server_app import run_jobs
+from hierfedcea.strategies.records import record_to_arrays
+from hierfedcea.tiers import Tier
+
+SMALL = {
+    "num-facilities": 4,
+    "num-server-rounds": 3,
+    "fleet.data-days": 1.0,
+    "eval.round-hours": 1.0,
+    "eval.final-days": 0.25,
+    "engine.checkpoint-every": 0,
+}
+
+
+def small(**extra: object) -> RunConfig:
+    return with_overrides(RunConfig(), {**SMALL, **extra})
+
+
+def run_in_process(cfg: RunConfig, tmp_path, tamper=None) -> InProcessGrid:
+    cfg = with_overrides(cfg, {"output-dir": str(tmp_path)})
+    grid = InProcessGrid(
+        client_app, cfg.fleet.num_facilities, run_config=to_run_config(cfg), tamper=tamper
+    )
+    run_jobs(grid, cfg, echo=False)
+    return grid
+
+
+def test_replies_carry_only_the_shared_tiers_and_scalar_metrics(tmp_path):
+    replies: list[Message] = []
+
+    def spy(node: int, reply: Message) -> Message:
+        replies.append(reply)
+        return reply
+
+    grid = run_in_process(small(), tmp_path, tamper=spy)
+    train = [r for r in replies if r.metadata.message_type == "train"]
+    assert len(train) == 4 * 3
+    shared = {f"global/{n}" for n in PAPER_TIER_MAP.names(Tier.GLOBAL)} | {
+        f"cluster/{n}" for n in PAPER_TIER_MAP.names(Tier.CLUSTER)
+    }
+    for reply in train:
+        content = reply.content
+        assert set(content.keys()) == {"arrays", "metrics", "facility"}
+        arrays = record_to_arrays(content["arrays"])
+        assert set(arrays) == shared  # no local tier, nothing else
+        assert sum(a.size for a in arrays.values()) == 35
+        assert all(isinstance(v, float) for v in content["metrics"].values())
+        assert set(content["facility"].keys()) == {"facility-id", "crop-family"}
+    for reply in replies:  # evaluate replies too: metrics only
+        assert "out_d.bias" not in json.dumps(
+            {k: list(v.keys()) for k, v in reply.content.array_records.items()}
+        )
+    # the local tier was trained and is kept in the facility's own state
+    local = {n: load_state(ctx, 0).local["out_d.bias"] for n, ctx in grid.contexts.items()}
+    assert any(abs(float(v[0])) > 0 for v in local.values())
+
+
+def test_facility_state_counts_steps_and_privacy_is_reported_joint_first(tmp_path):
+    run_in_process(small(), tmp_path)
+    rounds = read_rounds(tmp_path)
+    last = rounds[-1]["facilities"]
+    for metrics in last.values():
+        assert metrics["local-steps"] == 15.0
+        keys = [k for k in metrics if k.startswith("privacy.")]
+        assert keys, "DP-SGD runs report their epsilon"
+        assert "joint" in keys[0]
+        joint = metrics[keys[0]]
+        assert all(joint >= metrics[k] - 1e-9 for k in keys if "epsilon" in k and "joint" not in k)
+
+
+def test_same_config_same_results(tmp_path):
+    run_in_process(small(), tmp_path / "a")
+    run_in_process(small(), tmp_path / "b")
+    fa, fb = read_final(tmp_path / "a"), read_final(tmp_path / "b")
+    for fid, metrics in fa["facilities"].items():
+        for key, value in metrics.items():
+            if key != "client-seconds":
+                assert fb["facilities"][fid][key] == value, (fid, key)
+
+
+def test_a_facility_count_that_does_not_match_the_federation_is_refused(tmp_path):
+    cfg = small()
+    grid = InProcessGrid(client_app, 3, run_config=to_run_config(cfg))
+    with pytest.raises(ConfigError, match="num-supernodes=4"):
+        run_jobs(grid, cfg, echo=False)
+
+
+def test_several_methods_multiplexed_in_one_run(tmp_path):
+    jobs = json.dumps([{"strategy": s} for s in ("hierfedcea", "fedavg", "local", "scaffold")])
+    run_in_process(small(jobs=jobs, **{"privacy.mode": "none"}), tmp_path)
+    for name in ("hierfedcea", "fedavg", "local", "scaffold"):
+        final = read_final(tmp_path / f"{name}-full-seed0")
+        assert len(final["facilities"]) == 4
+        assert np.isfinite(final["fleet"]["rmse_vpd_kpa.mean"])
+
+
+def test_fedper_never_sends_its_personal_layer(tmp_path):
+    replies: list[Message] = []
+    run_in_process(small(strategy="fedper"), tmp_path, tamper=lambda n, r: replies.append(r) or r)
+    for reply in (r for r in replies if r.metadata.message_type == "train"):
+        keys = set(reply.content["arrays"].keys())
+        assert keys == {"global/phys.weight", "global/phys.bias", "global/err.weight"}
