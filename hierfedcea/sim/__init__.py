@@ -23,6 +23,7 @@ See docs/simulator.md for the equations, parameters and verification.
 from __future__ import annotations
 
 from hierfedcea.sim.crops import CROP_FAMILIES, CROPS, Crop
+from hierfedcea.sim.dataset import Dataset, make_dataset, reference_dataset
 from hierfedcea.sim.equipment import EQUIPMENT, FACILITY_TYPES, Equipment
 from hierfedcea.sim.features import (
     FEATURE_NAMES,
@@ -67,6 +68,7 @@ __all__ = [
     "HETEROGENEITY_LEVELS",
     "ClimateZone",
     "Crop",
+    "Dataset",
     "Equipment",
     "Facility",
     "FacilityMetrics",
@@ -82,9 +84,11 @@ __all__ = [
     "evaluate",
     "humidity_ratio_from_vapor_pressure",
     "leaf_vpd_kpa",
+    "make_dataset",
     "make_facility",
     "make_fleet",
     "oracle_policy",
+    "reference_dataset",
     "saturation_vapor_pressure_kpa",
     "scale_features",
     "scale_gains",

@@ -104,11 +104,10 @@ def _sigmoid(a: Real) -> Real:
 
 @jitable
 def _hidden(w: Real, z: Real, j: int) -> Real:
-    """Hidden unit ``j``: sigmoid(W1[j] . z + b1[j])."""
-    a = w[21 + j]
-    for i in range(7):
-        a = a + w[7 * j + i] * z[i]
-    return _sigmoid(a)
+    """Hidden unit ``j``: sigmoid(W1[j] . z + b1[j]) (straight-line: numba inlines it)."""
+    r = 7 * j
+    a = w[r] * z[0] + w[r + 1] * z[1] + w[r + 2] * z[2] + w[r + 3] * z[3] + w[r + 4] * z[4]
+    return _sigmoid(a + w[r + 5] * z[5] + w[r + 6] * z[6] + w[21 + j])
 
 
 @jitable
