@@ -62,6 +62,10 @@ def console_script(name: str) -> str:
 def flwr_env(flwr_home: Path, http_port: int, control_port: int) -> dict[str, str]:
     """Environment for ``flwr`` commands that talk to our SuperLink."""
     env = os.environ.copy()
+    # the SuperLink starts flower-superexec (and that the simulation) by name: this
+    # interpreter's scripts must come first on PATH, whatever the caller's PATH is
+    scripts = str(Path(sys.executable).parent)
+    env["PATH"] = os.pathsep.join([scripts, env.get("PATH", "")])
     env.update(
         {
             "FLWR_HOME": str(flwr_home),

@@ -53,7 +53,7 @@ def atomic_write_json(path: Path, data: Any) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump(_jsonable(data), fh, indent=1, sort_keys=True)
+            json.dump(_jsonable(data), fh, indent=1)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
@@ -114,7 +114,7 @@ class JobRecorder:
         """Append one round to ``rounds.jsonl`` and flush it to disk."""
         if self._rounds is None:
             self._rounds = (self.directory / "rounds.jsonl").open("a", encoding="utf-8")
-        self._rounds.write(json.dumps(_jsonable(data), sort_keys=True) + "\n")
+        self._rounds.write(json.dumps(_jsonable(data)) + "\n")
         self._rounds.flush()
         os.fsync(self._rounds.fileno())
 
@@ -126,7 +126,7 @@ class JobRecorder:
         kept = [r for r in read_rounds(self.directory) if int(r.get("round", 0)) <= last_round]
         with path.open("w", encoding="utf-8") as fh:
             for r in kept:
-                fh.write(json.dumps(r, sort_keys=True) + "\n")
+                fh.write(json.dumps(r) + "\n")
 
     def write_final(self, data: Mapping[str, Any]) -> None:
         """Write ``final.json``."""
