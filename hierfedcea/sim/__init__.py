@@ -22,6 +22,7 @@ See docs/simulator.md for the equations, parameters and verification.
 
 from __future__ import annotations
 
+from hierfedcea.sim.closed_loop import evaluate, simulate
 from hierfedcea.sim.crops import CROP_FAMILIES, CROPS, Crop
 from hierfedcea.sim.dataset import Dataset, make_dataset, reference_dataset
 from hierfedcea.sim.equipment import EQUIPMENT, FACILITY_TYPES, Equipment
@@ -52,7 +53,6 @@ from hierfedcea.sim.psychro import (
     vpd_kpa,
 )
 from hierfedcea.sim.results import FacilityMetrics, SimulationResult, Traces
-from hierfedcea.sim.simulate import evaluate, simulate
 from hierfedcea.sim.weather import CLIMATE_ZONES, ClimateZone, weather_series
 
 __all__ = [

@@ -39,6 +39,7 @@ from hierfedcea.sim.layout import (
     P_FF,
     P_GENV,
     P_GH,
+    P_INV_QCREF,
     P_ITLIM,
     P_ITTRACK,
     P_KI_T,
@@ -202,7 +203,5 @@ def commands(p: Real, u: Real, v: Real, t_err: Real) -> tuple[Real, Real, Real, 
     gh = p[P_GH]
     u_pos = np.maximum(u, 0.0)
     lock = np.minimum(np.maximum(2.0 + t_err, 0.0), 1.0)
-    vent = gh * np.minimum(
-        1.0, HUMID_VENT * u_pos * lock + np.maximum(-v, 0.0) / np.maximum(p[P_QCREF], 1e-9)
-    )
+    vent = gh * np.minimum(1.0, HUMID_VENT * u_pos * lock + np.maximum(-v, 0.0) * p[P_INV_QCREF])
     return np.maximum(v, -p[P_QCOOL]), (1.0 - gh) * u_pos, vent, np.maximum(-u, 0.0)

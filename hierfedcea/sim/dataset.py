@@ -25,13 +25,13 @@ from numpy.typing import NDArray
 
 from hierfedcea.errors import ConfigError
 from hierfedcea.sim import layout as L  # noqa: N812  (L.P_..., L.S_...: the layout's names)
+from hierfedcea.sim.closed_loop import simulate
 from hierfedcea.sim.crops import CROPS
 from hierfedcea.sim.fleet import Facility, make_facility
 from hierfedcea.sim.oracle import oracle_policy
 from hierfedcea.sim.plant import DT_S, facility_params, steady_transpiration
 from hierfedcea.sim.policies import Policy, default_policy
 from hierfedcea.sim.psychro import _es_kpa, _w_from_e
-from hierfedcea.sim.simulate import simulate
 
 __all__ = ["SAMPLE_EVERY_S", "Dataset", "make_dataset", "reference_dataset"]
 

@@ -28,10 +28,10 @@ Arguments (shared by both; ``n_lanes`` rows each)::
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from numba.np.unsafe.ndarray import to_fixed_tuple as _to_fixed_tuple
 from numpy.typing import NDArray
 
 from hierfedcea.sim import layout as L  # noqa: N812  (L.P_..., L.S_...: the layout's names)
@@ -56,6 +56,8 @@ from hierfedcea.sim.physics import schedule
 __all__ = ["get_numba_runner", "lane_features", "run_numpy"]
 
 Arr = NDArray[Any]
+_N_PARAM = L.N_PARAM
+_TO_TUPLE: Any = _to_fixed_tuple  # numba intrinsic (array row -> UniTuple of literal length)
 #: The inlinable numba dispatcher of ``_lane_step``; set by :func:`get_numba_runner`.
 _LANE_STEP: Any = None
 
@@ -69,8 +71,8 @@ def _lane_step(j, k, x, c_day, c_upd, c_rec, c_slow, views, arrays, consts):  # 
     out of these tuples: numba 0.68 lost such writes.)
     """
     p, pn, s, m, lg, buf, dl, wx, ev = views
-    kinds, pol, gains_in, tr, a = arrays
-    kc0, dt, step_g, spd, upd, warm, os_window, ledger, tr_every = consts
+    kinds, pol, gains_in, tr = arrays
+    kc0, dt, step_g, spd, upd, warm, os_window, ledger, tr_every, h_step = consts
     g = (k - kc0) * step_g
     i = int(g)
     f = g - i
@@ -79,7 +81,7 @@ def _lane_step(j, k, x, c_day, c_upd, c_rec, c_slow, views, arrays, consts):  # 
     ghi = wx[i, 2] + f * (wx[i + 1, 2] - wx[i, 2])
     ev_m = ev[i, 0] + f * (ev[i + 1, 0] - ev[i, 0])
     ev_v = ev[i, 1] + f * (ev[i + 1, 1] - ev[i, 1])
-    day, target, t_sp = schedule(p, c_day * dt / 3600.0)
+    day, target, t_sp = schedule(p, c_day * h_step)
     lamp = day * (ghi < p[L.P_LAMP_OFF])
     if c_upd == 0:
         kind = kinds[j]
@@ -100,19 +102,16 @@ def _lane_step(j, k, x, c_day, c_upd, c_rec, c_slow, views, arrays, consts):  # 
     buf[2, slot] = cv
     buf[3, slot] = ch
     actuate(
+        p,
         s,
         buf[0, (k - dl[0]) & BUF_MASK],
         buf[1, (k - dl[1]) & BUF_MASK],
         buf[2, (k - dl[2]) & BUF_MASK],
         buf[3, (k - dl[3]) & BUF_MASK],
-        a[j, 0],
-        a[j, 1],
-        a[j, 2],
-        a[j, 3],
     )
     count = 1.0 if k >= warm else 0.0
     if c_slow == 0:
-        canopy_step(p, s, t_out, ghi, lamp)
+        canopy_step(p, s, t_out, ghi, lamp, day, ev_v, SLOW_EVERY * dt)
     e, p_hvac, p_lamp = plant_step(
         p, s, m, lg, t_out, w_out, ghi, ev_m, ev_v, day, lamp, target, t_sp, u, dt, count, ledger
     )
@@ -127,7 +126,7 @@ def _lane_step(j, k, x, c_day, c_upd, c_rec, c_slow, views, arrays, consts):  # 
     if rec:
         c = (k + 1) // tr_every - 1
         if c < tr.shape[1]:
-            _, tgt1, _ = schedule(p, ((c_day + 1) % spd) * dt / 3600.0)
+            _, tgt1, _ = schedule(p, ((c_day + 1) % spd) * h_step)
             record(tr[j, c], p, s, (k + 1) * dt, tgt1, t_out, e, p_hvac, p_lamp)
     return x
 
@@ -138,17 +137,24 @@ def _lane_loop(  # type: ignore[no-untyped-def]
 ):  # fmt: skip
     """Numba path: lanes one after the other, each over steps k0 .. k0 + n - 1."""
     nl = P.shape[0]
-    a = np.empty((nl, 4))
-    for j in range(nl):
-        a[j, 0] = 1.0 - np.exp(-dt / P[j, L.P_TAU_S])
-        a[j, 1] = 1.0 - np.exp(-dt / P[j, L.P_TAU_D])
-        a[j, 2] = 1.0 - np.exp(-dt / P[j, L.P_TAU_V])
-        a[j, 3] = 1.0 - np.exp(-dt / P[j, L.P_TAU_H])
     spd = round(86400.0 / dt)
-    arrays = (KIND, POL, GAINS, TR, a)
-    consts = (kc0, dt, dt / grid_dt, spd, upd, warm, os_window, ledger, max(tr_every, 1))
+    arrays = (KIND, POL, GAINS, TR)
+    consts = (
+        kc0,
+        dt,
+        dt / grid_dt,
+        spd,
+        upd,
+        warm,
+        os_window,
+        ledger,
+        max(tr_every, 1),
+        dt / 3600.0,
+    )
     for j in range(nl):
-        views = (P[j], PN[j], S[j], M[j], LG[j], BUF[j], DEL[j], WX[FAC[j]], EV[j])
+        pj = _TO_TUPLE(P[j], _N_PARAM)  # parameters as a tuple: no reloads after stores
+        pnj = _TO_TUPLE(PN[j], _N_PARAM)
+        views = (pj, pnj, S[j], M[j], LG[j], BUF[j], DEL[j], WX[FAC[j]], EV[j])
         x = RNG[j]
         c_day = k0 % spd  # counters instead of integer modulo in the hot loop
         c_upd = k0 % upd
@@ -165,7 +171,7 @@ def _lane_loop(  # type: ignore[no-untyped-def]
 
 
 @functools.cache
-def get_numba_runner() -> Callable[..., Any]:
+def get_numba_runner() -> Any:
     """The compiled numba driver (compiled on first call, then loaded from the disk cache).
 
     Compiled with ``error_model="numpy"`` (no zero-division checks) and ``fastmath=True``;
@@ -173,14 +179,14 @@ def get_numba_runner() -> Callable[..., Any]:
     """
     import numba  # imported lazily: importing the package never compiles anything
 
-    opts: dict[str, Any] = {"error_model": "numpy", "fastmath": True}
+    opts: dict[str, Any] = {"error_model": "numpy", "fastmath": True, "_nrt": False}
     globals()["_LANE_STEP"] = numba.njit(inline="always", **opts)(_lane_step)
     return njit_cached(_lane_loop, nogil=True, **opts)
 
 
 def lane_features(P: Arr, S: Arr, k: int, dt: float) -> NDArray[np.float64]:
     """Features (n_lanes, 7) the policies see at step ``k`` (for Python-side callables)."""
-    _, target, _ = schedule(P.T, (k % round(86400.0 / dt)) * dt / 3600.0)
+    _, target, _ = schedule(P.T, (k % round(86400.0 / dt)) * (dt / 3600.0))
     return np.stack([np.asarray(v, dtype=np.float64) for v in features(S.T, target)], axis=1)
 
 
@@ -217,7 +223,6 @@ def run_numpy(
     p, pn, s, m, lg = P.T, PN.T, S.T, M.T, LG.T
     lanes = np.arange(P.shape[0])
     wx = WX[FAC]
-    a = [1.0 - np.exp(-dt / p[c]) for c in (L.P_TAU_S, L.P_TAU_D, L.P_TAU_V, L.P_TAU_H)]
     x = RNG.copy()
     spd = round(86400.0 / dt)
     for k in range(k0, k0 + n):
@@ -226,7 +231,7 @@ def run_numpy(
         f = g - i
         t_out, w_out, ghi = (wx[:, i, c] + f * (wx[:, i + 1, c] - wx[:, i, c]) for c in range(3))
         ev_m, ev_v = (EV[:, i, c] + f * (EV[:, i + 1, c] - EV[:, i, c]) for c in range(2))
-        day, target, t_sp = schedule(p, (k % spd) * dt / 3600.0)
+        day, target, t_sp = schedule(p, (k % spd) * (dt / 3600.0))
         lamp = day * (ghi < p[L.P_LAMP_OFF])
         if k % upd == 0:
             gains = _gains_numpy(KIND, POL, pn, GAINS, features(s, target), dt)
@@ -235,10 +240,10 @@ def run_numpy(
         slot = k & BUF_MASK
         for c in range(4):
             BUF[:, c, slot] = cmds[c]
-        actuate(s, *(BUF[lanes, c, (k - DEL[:, c]) & BUF_MASK] for c in range(4)), *a)
+        actuate(p, s, *(BUF[lanes, c, (k - DEL[:, c]) & BUF_MASK] for c in range(4)))
         count = 1.0 if k >= warm else 0.0
         if k % SLOW_EVERY == 0:
-            canopy_step(p, s, t_out, ghi, lamp)
+            canopy_step(p, s, t_out, ghi, lamp, day, ev_v, SLOW_EVERY * dt)
         e, p_hvac, p_lamp = plant_step(
             p, s, m, lg, t_out, w_out, ghi, ev_m, ev_v, day, lamp, target, t_sp, u, dt, count,
             ledger,
@@ -250,7 +255,7 @@ def run_numpy(
         rec = tr_every > 0 and (k + 1) % tr_every == 0
         x = sense(p, s, x, dt, (k + 1) % upd == 0 or rec)
         if rec and (k + 1) // tr_every - 1 < TR.shape[1]:
-            _, tgt1, _ = schedule(p, ((k + 1) % spd) * dt / 3600.0)
+            _, tgt1, _ = schedule(p, ((k + 1) % spd) * (dt / 3600.0))
             row = TR[:, (k + 1) // tr_every - 1, :].T
             record(row, p, s, (k + 1) * dt, tgt1, t_out, e, p_hvac, p_lamp)
     RNG[:] = x

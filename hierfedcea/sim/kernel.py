@@ -38,7 +38,6 @@ from hierfedcea.sim.psychro import (
     _e_from_w,
     _es_kpa,
     _es_slope_from_es,
-    _w_from_e,
 )
 
 __all__ = [
@@ -85,38 +84,46 @@ def _normal(x: Real) -> tuple[Real, Real]:
 
 
 @jitable
-def actuate(
-    s: Real, q: Real, d: Real, v: Real, h: Real, a_s: Real, a_d: Real, a_v: Real, a_h: Real
-) -> None:
+def actuate(p: Real, s: Real, q: Real, d: Real, v: Real, h: Real) -> None:
     """First-order lags of the four actuators, driven by their delayed commands.
 
-    Outputs decaying toward 0 are flushed to exactly 0 below 1e-9 of full scale: an idle
-    actuator's geometric decay would otherwise end in denormal floats, which cost the CPU
-    about a hundred cycles per operation.
+    Exact zero-order-hold steps ``y += (1 - exp(-dt / tau)) (u - y)``.  Outputs decaying
+    toward 0 are flushed to exactly 0 below 1e-9 of full scale: an idle actuator's
+    geometric decay would otherwise end in denormal floats, which cost the CPU about a
+    hundred cycles per operation.
     """
-    y = s[L.S_QS] + a_s * (q - s[L.S_QS])
+    y = s[L.S_QS] + p[L.P_A_S] * (q - s[L.S_QS])
     s[L.S_QS] = y * (np.abs(y) > 1e-6)  # W m-2
-    y = s[L.S_YD] + a_d * (d - s[L.S_YD])
+    y = s[L.S_YD] + p[L.P_A_D] * (d - s[L.S_YD])
     s[L.S_YD] = y * (y > 1e-9)
-    y = s[L.S_YV] + a_v * (v - s[L.S_YV])
+    y = s[L.S_YV] + p[L.P_A_V] * (v - s[L.S_YV])
     s[L.S_YV] = y * (y > 1e-9)
-    y = s[L.S_YH] + a_h * (h - s[L.S_YH])
+    y = s[L.S_YH] + p[L.P_A_H] * (h - s[L.S_YH])
     s[L.S_YH] = y * (y > 1e-9)
 
 
 @jitable
-def canopy_step(p: Real, s: Real, t_out: Real, ghi: Real, lamp: Real) -> None:
-    """Slow algebraic fluxes (every ``SLOW_EVERY`` steps): transpiration, leaf T, PPFD, COPs."""
+def canopy_step(
+    p: Real, s: Real, t_out: Real, ghi: Real, lamp: Real, day: Real, ev_v: Real, dt_slow: float
+) -> None:
+    """The slow part of the zone, every ``SLOW_EVERY`` steps (``dt_slow`` = 30 s).
+
+    Transpiration, leaf temperature and PPFD (held until the next call: both balance
+    equations use the same E, so the energy ledger still closes exactly), the COPs at the
+    outdoor temperature, and the CO2 balance (explicit Euler over ``dt_slow``, against
+    time constants of hours).
+    """
     t = s[L.S_T]
     es = s[L.S_ES]
     sol = p[L.P_GH] * p[L.P_TAUCOV] * ghi
+    ppfd = lamp * p[L.P_PPFD_LAMP] + sol * SUN_PAR_PER_W
     r_can = lamp * p[L.P_LAMP_RAD] + sol
     e, t_leaf, lvpd = transpiration(
         p,
         t,
         es,
         _es_slope_from_es(t, es),
-        _e_from_w(s[L.S_W], p[L.P_P]),
+        s[L.S_EA],
         r_can,
         r_can * p[L.P_FCAN],
         s[L.S_CO2],
@@ -125,8 +132,15 @@ def canopy_step(p: Real, s: Real, t_out: Real, ghi: Real, lamp: Real) -> None:
     s[L.S_E] = e
     s[L.S_TL] = t_leaf
     s[L.S_LVPD] = lvpd
+    s[L.S_PPFD] = ppfd
     s[L.S_COPC] = 1.0 / cop_cooling(p, t_out)
     s[L.S_COPH] = 1.0 / cop_heating(p, t_out)
+    co2 = s[L.S_CO2]
+    g = p[L.P_GLEAK] + s[L.S_YV] * p[L.P_VMAX] + ev_v
+    inj = day * np.minimum(p[L.P_CO2_INJ], np.maximum(0.02 * (p[L.P_CO2_SP] - co2), 0.0))
+    uptake = 1.2e-3 * ppfd * p[L.P_FCAN] * co2 / (co2 + 300.0)
+    dco2 = (inj - uptake + 0.05 * p[L.P_FCAN] - g * (co2 - 420.0)) * p[L.P_INV_H]
+    s[L.S_CO2] = np.maximum(co2 + dt_slow * dco2, 0.0)
 
 
 @jitable
@@ -161,17 +175,16 @@ def plant_step(
     rho = p[L.P_RHO]
     lam = LATENT_HEAT_J_KG
     es = s[L.S_ES]
-    e_a = _e_from_w(w, pk)
+    e_a = s[L.S_EA]
     e = s[L.S_E]
     sol = p[L.P_GH] * p[L.P_TAUCOV] * ghi
-    ppfd = lamp * p[L.P_PPFD_LAMP] + sol * SUN_PAR_PER_W
     p_lamp = lamp * p[L.P_LAMP_W]
     d = s[L.S_YD] * p[L.P_DCAP]
     p_d = d * p[L.P_DEH_J_KG]
     h = s[L.S_YH] * p[L.P_HCAP]
     p_h = h * p[L.P_HUM_J_KG]
     g = p[L.P_GLEAK] + s[L.S_YV] * p[L.P_VMAX] + ev_v
-    d_c = p[L.P_MH] * np.maximum(w - _w_from_e(es, pk), 0.0) * (1.0 / 60.0)
+    d_c = p[L.P_DC] * np.maximum(e_a - es, 0.0)  # surface condensation above saturation
     q_s = s[L.S_QS]
     q_room = p[L.P_DEH_ROOM] * (lam * d + p_d)
     q_int = p[L.P_FAN] + p[L.P_QINT]
@@ -180,10 +193,6 @@ def plant_step(
     v_lat = rho * g * (w - w_out)
     heat = q_s + p_lamp + sol + q_int + q_room + p_h - lam * (e + h - d_c) - env - v_sens
     dw = (e - d + h + ev_m - d_c - v_lat) * p[L.P_INV_MH]
-    co2 = s[L.S_CO2]
-    inj = day * np.minimum(p[L.P_CO2_INJ], np.maximum(0.02 * (p[L.P_CO2_SP] - co2), 0.0))
-    uptake = 1.2e-3 * ppfd * p[L.P_FCAN] * co2 / (co2 + 300.0)
-    dco2 = (inj - uptake + 0.05 * p[L.P_FCAN] - g * (co2 - 420.0)) * p[L.P_INV_H]
 
     if ledger:
         lg[L.L_LIGHT] += dt * p_lamp
@@ -222,11 +231,11 @@ def plant_step(
     s[L.S_VPD] = vpd
 
     t_new = t + dt * heat * p[L.P_INV_CTH]
+    w_new = np.maximum(w + dt * dw, 1e-5)
     s[L.S_T] = t_new
     s[L.S_ES] = _es_kpa(t_new)
-    s[L.S_W] = np.maximum(w + dt * dw, 1e-5)
-    s[L.S_CO2] = np.maximum(co2 + dt * dco2, 0.0)
-    s[L.S_PPFD] = ppfd
+    s[L.S_W] = w_new
+    s[L.S_EA] = _e_from_w(w_new, pk)
     return e, p_hvac, p_lamp
 
 
@@ -270,10 +279,10 @@ def measure(p: Real, s: Real, n1: Real, n2: Real, dt: float) -> None:
     """
     t = s[L.S_T]
     es = s[L.S_ES]
-    rh = np.minimum(100.0 * _e_from_w(s[L.S_W], p[L.P_P]) / es, 100.0)
+    rh = np.minimum(100.0 * s[L.S_EA] / es, 100.0)
     dtm = p[L.P_SIG_T] * n1
     mrh = np.minimum(np.maximum(rh + p[L.P_SIG_RH] * n2, 0.0), 100.0)
-    vm = (es + _es_slope_from_es(t, es) * dtm) * (1.0 - mrh / 100.0)
+    vm = (es + _es_slope_from_es(t, es) * dtm) * (1.0 - 0.01 * mrh)
     mt = t + dtm
     prev = s[L.S_YF]
     yf = prev + p[L.P_A_MEAS] * (vm - prev)
@@ -306,7 +315,7 @@ def record(
     """Write one trace sample (``layout.TRACE_NAMES``) of a lane's state at time ``t_s``."""
     t = s[L.S_T]
     es = s[L.S_ES]
-    e_a = _e_from_w(s[L.S_W], p[L.P_P])
+    e_a = s[L.S_EA]
     x = features(s, target)
     row[L.T_TS] = t_s
     row[L.T_T] = t

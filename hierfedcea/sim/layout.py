@@ -93,6 +93,9 @@ PARAM_NAMES: tuple[str, ...] = (
     "it_lim",  # temperature integrator clamp max(q_heat, q_cool_ref) / ki_t, K s
     "g_env",  # envelope + leakage conductance UA + rho c_p g_leak, W m-2 K-1
     "it_track",  # temperature anti-windup back-calculation gain dt / (ki_t T_t), K s per W m-2
+    "dc_coef",  # surface condensation m_hum 0.622 / (p 60 s), kg m-2 s-1 kPa-1
+    "inv_qcref",  # 1 / q_cool_ref, (W m-2)-1
+    "a_sens", "a_dehum", "a_vent", "a_humid",  # actuator lag steps 1 - exp(-dt / tau), -
 )  # fmt: skip
 (
     P_CTH, P_UA, P_GLEAK, P_MH, P_HEIGHT, P_RHO, P_P, P_GH, P_TAUCOV, P_LAI, P_RSMIN,
@@ -103,7 +106,7 @@ PARAM_NAMES: tuple[str, ...] = (
     P_BIAS_T, P_KP_T, P_KI_T, P_FF, P_QCREF, P_CO2_INJ, P_SIG_T, P_SIG_RH, P_SIG_TL, P_SIG_CO2,
     P_SIG_PPFD, P_TAU_M, P_TAU_DF, P_E_DESIGN, P_WOUT_NOM, P_TOUT_NOM, P_RCAN_PPFD, P_TAUC_F,
     P_INV_CTH, P_INV_MH, P_INV_H, P_DEH_J_KG, P_HUM_J_KG, P_A_MEAS, P_A_DERIV, P_ITLIM, P_GENV,
-    P_ITTRACK,
+    P_ITTRACK, P_DC, P_INV_QCREF, P_A_S, P_A_D, P_A_V, P_A_H,
 ) = range(len(PARAM_NAMES))  # fmt: skip
 N_PARAM = len(PARAM_NAMES)
 
@@ -136,12 +139,13 @@ STATE_NAMES: tuple[str, ...] = (
     "i_lim",  # VPD integrator clamp 1 / Ki, kPa s
     "i_track",  # VPD anti-windup back-calculation gain dt / (Ki T_t), kPa s
     "vpd",  # true air VPD at the start of the last step, kPa
+    "e_a",  # air vapour pressure (from w), kPa
 )  # fmt: skip
 (
     S_T, S_W, S_CO2, S_QS, S_YD, S_YV, S_YH, S_I, S_IT, S_YF, S_DF, S_KP, S_KI, S_KD, S_MT,
     S_MRH, S_MTL, S_MCO2, S_MPPFD, S_TL, S_LVPD, S_PPFD, S_U, S_V, S_TGT, S_OS_DIR,
     S_OS_MAG, S_OS_PEAK, S_OS_LEFT, S_E, S_U0, S_ES, S_COPC, S_COPH, S_ILIM, S_ITRACK,
-    S_VPD,
+    S_VPD, S_EA,
 ) = range(len(STATE_NAMES))  # fmt: skip
 N_STATE = len(STATE_NAMES)
 

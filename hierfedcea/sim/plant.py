@@ -25,6 +25,7 @@ half the crop PPFD, off above 300 W m-2 GHI); all lamp power ends as heat in the
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,7 +34,7 @@ from numpy.typing import NDArray
 from hierfedcea.sim import layout as L  # noqa: N812  (L.P_..., L.S_...: the layout's names)
 from hierfedcea.sim.fleet import Facility
 from hierfedcea.sim.physics import CP_AIR, transpiration
-from hierfedcea.sim.psychro import LATENT_HEAT_J_KG, _es_kpa, _es_slope_from_es, _w_from_e
+from hierfedcea.sim.psychro import EPS_MW, LATENT_HEAT_J_KG, _es_kpa, _es_slope_from_es, _w_from_e
 
 __all__ = [
     "DT_S",
@@ -97,6 +98,7 @@ ZONE_SIGMA: dict[str, float] = {
 }
 
 FloatArray = NDArray[np.float64]
+_ZONE_COLS = np.array([L.PARAM_NAMES.index(name) for name in ZONE_SIGMA])
 
 
 @dataclass(frozen=True)
@@ -174,12 +176,26 @@ def derive_params(params: FloatArray, dt_s: float = DT_S) -> FloatArray:
     p[L.P_A_DERIV] = dt_s / (p[L.P_TAU_DF] + dt_s)
     p[L.P_ITLIM] = np.maximum(p[L.P_QHEAT], p[L.P_QCREF]) / np.maximum(p[L.P_KI_T], 1e-12)
     p[L.P_GENV] = p[L.P_UA] + p[L.P_RHO] * CP_AIR * p[L.P_GLEAK]
+    p[L.P_DC] = p[L.P_MH] * EPS_MW / (p[L.P_P] * 60.0)  # dw/de ~ 0.622 / p, 60-s relaxation
+    p[L.P_INV_QCREF] = 1.0 / np.maximum(p[L.P_QCREF], 1e-9)
+    for lag, a in (
+        (L.P_TAU_S, L.P_A_S),
+        (L.P_TAU_D, L.P_A_D),
+        (L.P_TAU_V, L.P_A_V),
+        (L.P_TAU_H, L.P_A_H),
+    ):
+        p[a] = 1.0 - np.exp(-dt_s / p[lag])  # exact zero-order-hold step of a first-order lag
     p[L.P_ITTRACK] = dt_s / np.maximum(np.maximum(p[L.P_KP_T], 10.0 * dt_s * p[L.P_KI_T]), 1e-12)
     return params
 
 
 def facility_params(facility: Facility) -> FloatArray:
-    """Nominal (unperturbed) parameter row of ``facility`` (``layout.PARAM_NAMES``)."""
+    """Nominal (unperturbed) parameter row of ``facility`` (``layout.PARAM_NAMES``; a copy)."""
+    return _facility_params(facility).copy()
+
+
+@functools.lru_cache(maxsize=1024)
+def _facility_params(facility: Facility) -> FloatArray:
     crop, eq, zone = facility.crop_params, facility.equipment_params, facility.zone
     env = ENVELOPES[facility.facility_type]
     gh = 1.0 if eq.is_greenhouse else 0.0
@@ -299,8 +315,7 @@ def build_lanes(facilities: tuple[Facility, ...] | list[Facility], dt_s: float =
         )
         for z in range(f.num_zones):
             p = nom.copy()
-            for j, name in enumerate(ZONE_SIGMA):
-                p[L.PARAM_NAMES.index(name)] *= mult[z, j]
+            p[_ZONE_COLS] *= mult[z]
             p[L.P_FCAN] = 1.0 - np.exp(-0.7 * p[L.P_LAI])
             p[L.P_LON_H] = (nom[L.P_LON_H] + (z % 3)) % 24.0  # rooms staggered by 0-2 h
             if p[L.P_GH] == 0.0:
@@ -312,7 +327,7 @@ def build_lanes(facilities: tuple[Facility, ...] | list[Facility], dt_s: float =
     params = derive_params(np.array(rows))
     dead_cols = [L.P_DEAD_S, L.P_DEAD_D, L.P_DEAD_V, L.P_DEAD_H]
     delays = np.rint(params[:, dead_cols] / dt_s).astype(np.int64)
-    delays = np.clip(delays, 0, NBUF - 1)
+    delays = np.ascontiguousarray(np.clip(delays, 0, NBUF - 1))
     return Lanes(
         params,
         np.array(nominal),

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from hierfedcea.errors import ConfigError
+from hierfedcea.sim.closed_loop import evaluate, simulate
 from hierfedcea.sim.fleet import make_fleet
 from hierfedcea.sim.oracle import oracle_policy
 from hierfedcea.sim.policies import FixedGainPolicy, MLPPolicy, ScaledPolicy, default_policy
-from hierfedcea.sim.simulate import evaluate, simulate
 
 
 def _mixed_policies(facs):  # type: ignore[no-untyped-def]

@@ -7,10 +7,10 @@ import pytest
 
 from hierfedcea.sim import features as F  # noqa: N812
 from hierfedcea.sim import layout as L  # noqa: N812
+from hierfedcea.sim.closed_loop import evaluate, simulate
 from hierfedcea.sim.fleet import make_facility, make_fleet
 from hierfedcea.sim.oracle import oracle_policy
 from hierfedcea.sim.policies import ScaledPolicy, default_policy
-from hierfedcea.sim.simulate import evaluate, simulate
 
 
 @pytest.mark.slow

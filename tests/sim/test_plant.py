@@ -9,6 +9,7 @@ import pytest
 from scipy.optimize import fsolve
 
 from hierfedcea.sim import layout as L  # noqa: N812
+from hierfedcea.sim.closed_loop import simulate
 from hierfedcea.sim.features import GAIN_MAX
 from hierfedcea.sim.fleet import make_facility, make_fleet
 from hierfedcea.sim.oracle import oracle_policy
@@ -16,7 +17,6 @@ from hierfedcea.sim.physics import CP_AIR
 from hierfedcea.sim.plant import DT_S, build_lanes, derive_params, steady_transpiration
 from hierfedcea.sim.policies import FixedGainPolicy, ScaledPolicy
 from hierfedcea.sim.psychro import LATENT_HEAT_J_KG, _e_from_w, _w_from_e
-from hierfedcea.sim.simulate import simulate
 from hierfedcea.sim.weather import WeatherSeries
 
 

@@ -11,6 +11,7 @@ The metrics are defined in :mod:`hierfedcea.sim.results`.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -51,6 +52,24 @@ __all__ = ["evaluate", "simulate"]
 FloatArray = NDArray[np.float64]
 GRID_DT_S = 300.0
 OVERSHOOT_WINDOW_S = 7200.0
+
+
+def _weather_grid(fac: Facility, seed: int, start_day: int, days: float) -> FloatArray:
+    """(G, 3) T_out, w_out, GHI of ``fac``'s site; short windows are cached (FL rounds)."""
+    if days <= 2.0:
+        return _weather_grid_cached(fac.climate_zone, fac.seed, seed, start_day, days)
+    return _weather_grid_cached.__wrapped__(fac.climate_zone, fac.seed, seed, start_day, days)
+
+
+@functools.lru_cache(maxsize=512)
+def _weather_grid_cached(
+    zone: str, fac_seed: int, seed: int, start_day: int, days: float
+) -> FloatArray:
+    wseed = int(np.random.SeedSequence([seed, fac_seed, 1]).generate_state(1)[0])
+    w = weather_series(zone, start_day=start_day, days=days, dt_s=GRID_DT_S, seed=wseed)
+    grid = np.stack([w.t_out_c, w.w_out, w.ghi_w_m2], axis=1)
+    grid.flags.writeable = False
+    return grid
 
 
 def _policy_rows(
@@ -128,6 +147,7 @@ def _initial_state(
     )
     s[L.S_IT] = (v0 - ff - p[L.P_KP_T] * p[L.P_BIAS_T] * u0) / p[L.P_KI_T]
     s[L.S_ES] = es
+    s[L.S_EA] = e_a
     s[L.S_COPC], s[L.S_COPH] = 1.0 / cop_cooling(p, t_out), 1.0 / cop_heating(p, t_out)
     s[L.S_YF] = target
     s[L.S_MT], s[L.S_MRH] = t_sp, 100.0 * e_a / es
@@ -225,17 +245,9 @@ def simulate(
     callables = {i: r[3] for i, r in enumerate(rows) if r[3] is not None}
 
     if weather is None:
-        weather = [
-            weather_series(
-                f.climate_zone,
-                start_day=start_day,
-                days=days,
-                dt_s=GRID_DT_S,
-                seed=int(np.random.SeedSequence([seed, f.seed, 1]).generate_state(1)[0]),
-            )
-            for f in facs
-        ]
-    wx_full = np.stack([np.stack([w.t_out_c, w.w_out, w.ghi_w_m2], axis=1) for w in weather])
+        wx_full = np.stack([_weather_grid(f, int(seed), int(start_day), float(days)) for f in facs])
+    else:
+        wx_full = np.stack([np.stack([w.t_out_c, w.w_out, w.ghi_w_m2], axis=1) for w in weather])
     ratio = round(GRID_DT_S / DT_S)
     S, buf = _initial_state(
         lanes,
