@@ -8,8 +8,8 @@ inlined by numba when a jitted driver calls it (``register_jitable(inline="alway
 ``float64`` array over lanes in the numpy path.
 
 :func:`njit_cached` compiles a driver with numba's on-disk cache, keyed not only on the
-driver's own source file (numba's default) but on a digest of every module of this
-package: numba cannot see that an inlined helper in another file changed, and would
+driver's own source file (numba's default) but on a digest of every module the kernel is
+built from: numba cannot see that an inlined helper in another file changed, and would
 otherwise load a stale kernel.
 """
 
@@ -23,7 +23,7 @@ from typing import Any, TypeVar
 
 from numba.extending import register_jitable
 
-__all__ = ["Real", "jitable", "njit_cached", "sources_digest"]
+__all__ = ["KERNEL_MODULES", "Real", "jitable", "njit_cached", "sources_digest"]
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -37,12 +37,18 @@ def jitable(func: F) -> F:
     return compiled
 
 
+#: The modules whose code or constants the compiled kernel contains.
+KERNEL_MODULES = ("_jit", "control", "drivers", "features", "kernel", "layout", "oracle",
+                  "physics", "plant", "psychro")  # fmt: skip
+
+
 @functools.cache
 def sources_digest() -> str:
-    """SHA-256 of the source files of ``hierfedcea.sim`` (the kernel's dependencies)."""
+    """SHA-256 of the kernel's source modules (:data:`KERNEL_MODULES`)."""
     h = hashlib.sha256()
-    for path in sorted(Path(__file__).parent.glob("*.py")):
-        h.update(path.name.encode())
+    for name in KERNEL_MODULES:
+        path = Path(__file__).with_name(f"{name}.py")
+        h.update(name.encode())
         h.update(path.read_bytes())
     return h.hexdigest()
 

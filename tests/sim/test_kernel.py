@@ -121,3 +121,30 @@ def test_policy_count_and_bad_policy_outputs_are_rejected() -> None:
         )
     with pytest.raises(ConfigError, match="not callable"):
         evaluate(facs, [FixedGainPolicy(1.0, 0.0, 0.0), 3.0], days=0.1)  # type: ignore[list-item]
+
+
+def test_kernel_cache_key_covers_every_module_the_kernel_is_built_from() -> None:
+    """The on-disk numba cache is keyed on these modules' sources (see ``_jit``)."""
+    import ast
+    from pathlib import Path
+
+    from hierfedcea.sim import _jit
+
+    pkg = Path(_jit.__file__).parent
+    # modules imported by kernel modules that hold no kernel code or constants
+    outside = {"fleet", "crops", "equipment", "weather"}
+    for name in _jit.KERNEL_MODULES:
+        tree = ast.parse((pkg / f"{name}.py").read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith(
+                "hierfedcea.sim"
+            ):
+                mods = (
+                    [node.module.split(".")[-1]]
+                    if node.module != "hierfedcea.sim"
+                    else [a.name for a in node.names]
+                )
+                for mod in mods:
+                    assert mod in _jit.KERNEL_MODULES or mod in outside, (name, mod)
+    digest = _jit.sources_digest()
+    assert len(digest) == 64
