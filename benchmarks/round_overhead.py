@@ -31,9 +31,12 @@ from hierfedcea.results import read_rounds
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def measure_ours(rounds: int, warmup: int, workdir: Path) -> dict[str, float]:
+def measure_ours(
+    rounds: int, warmup: int, workdir: Path, extra: dict[str, object] | None = None
+) -> dict[str, float]:
     cfg = with_overrides(
-        RunConfig(), {"num-server-rounds": rounds, "output-dir": str(workdir / "ours")}
+        RunConfig(),
+        {"num-server-rounds": rounds, "output-dir": str(workdir / "ours"), **(extra or {})},
     )
     with LocalSuperLink(workdir / "home-ours") as link:
         code = flwr_run(
@@ -73,10 +76,22 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--rounds", type=int, default=30)
     parser.add_argument("--warmup", type=int, default=5)
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a run_config key of (a), for exploration (JSON value)",
+    )
+    parser.add_argument("--only-ours", action="store_true", help="skip (b)")
     args = parser.parse_args()
+    extra = {k: json.loads(v) for k, v in (item.split("=", 1) for item in args.set)}
     with tempfile.TemporaryDirectory(prefix="round-overhead-") as tmp:
         work = Path(tmp)
-        ours = measure_ours(args.rounds, args.warmup, work)
+        ours = measure_ours(args.rounds, args.warmup, work, extra)
+        if args.only_ours:
+            print(json.dumps({"hierfedcea_s_per_round": ours["per_round_s"], "overrides": extra}))
+            return
         stock = measure_stock(args.rounds, work)
     a, b = ours["per_round_s"], stock["per_round_s"]
     print(f"(a) HierFedCEA, 30 facilities, DP training + evaluation: {a * 1000:7.1f} ms/round")

@@ -166,6 +166,7 @@ class MultiplexRunner:
         self.checkpoint_every = checkpoint_every
         self.bytes_every = bytes_every
         self.progress = progress
+        self._timing: dict[str, dict[str, float]] = {}
 
     # ------------------------------------------------------------------ exchange
     def exchange(self, messages: Sequence[Message]) -> dict[str, Message]:
@@ -217,7 +218,9 @@ class MultiplexRunner:
     ) -> tuple[dict[str, list[Message]], dict[str, list[Message]]]:
         """Build each job's messages, exchange them all, and split replies by job."""
         sent: dict[str, list[Message]] = {}
+        self._timing = {}
         for job in jobs:
+            t0 = time.perf_counter()
             try:
                 msgs = list(build(job))
             except Exception as err:  # one job's bug must not end the others
@@ -227,7 +230,12 @@ class MultiplexRunner:
             if allowed is not None:
                 msgs = [m for m in msgs if m.metadata.dst_node_id in allowed]
             sent[job.name] = msgs
+            self._timing[job.name] = {"configure_s": time.perf_counter() - t0}
+        t0 = time.perf_counter()
         replies = self.exchange([m for msgs in sent.values() for m in msgs])
+        exchange_s = time.perf_counter() - t0
+        for timing in self._timing.values():
+            timing["exchange_s"] = exchange_s
         by_job = {
             name: [replies[m.metadata.message_id] for m in msgs if m.metadata.message_id in replies]
             for name, msgs in sent.items()
@@ -279,11 +287,13 @@ class MultiplexRunner:
         bytes_up = {
             _facility_of(r): content_bytes(r.content) for r in replies if sized and r.has_content()
         }
+        t0 = time.perf_counter()
         try:
             arrays, metrics = job.strategy.aggregate_train(server_round, replies)
         except Exception as err:
             job.fail("aggregate_train", err)
             return
+        timing = {**self._timing.get(job.name, {}), "aggregate_s": time.perf_counter() - t0}
         if arrays is not None:
             job.arrays = arrays
         evals = {
@@ -307,6 +317,7 @@ class MultiplexRunner:
                 "bytes_down": bytes_down,
                 "bytes_up": bytes_up,
                 "round_seconds": elapsed,
+                "timing": timing,
                 "ended_at": time.time(),
             }
         )

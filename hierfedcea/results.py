@@ -7,7 +7,7 @@ Layout of one job's directory::
     final.json           final per-facility metrics and the fleet summary
     checkpoint/          the strategy's saved state (when it has one)
 
-Appending and flushing each round means a crash loses at most the round in flight;
+Appending and flushing each round means a crash of the run loses at most the round in flight;
 ``final.json`` and ``config.json`` are written atomically (temporary file, then rename).
 """
 
@@ -111,12 +111,15 @@ class JobRecorder:
         atomic_write_json(self.directory / "config.json", data)
 
     def append_round(self, data: Mapping[str, Any]) -> None:
-        """Append one round to ``rounds.jsonl`` and flush it to disk."""
+        """Append one round to ``rounds.jsonl`` and flush it to the OS.
+
+        Flushed, not fsynced: a crash of the run loses nothing already written; only a crash
+        of the machine itself could (an fsync per round would cost more than the round).
+        """
         if self._rounds is None:
             self._rounds = (self.directory / "rounds.jsonl").open("a", encoding="utf-8")
         self._rounds.write(json.dumps(_jsonable(data)) + "\n")
         self._rounds.flush()
-        os.fsync(self._rounds.fileno())
 
     def truncate_rounds_after(self, last_round: int) -> None:
         """Drop lines of rounds after ``last_round`` (used when resuming from a checkpoint)."""

@@ -50,7 +50,17 @@ from hierfedcea.training.baselines import perfedavg_round, scaffold_round
 
 __all__ = ["CLIENT_ALGORITHMS", "Call", "PerFedAvgClient", "ScaffoldClient", "TieredClient"]
 
-Arrays = dict[str, NDArray[np.generic]]
+Arrays = dict[str, NDArray[Any]]
+MetricValue = int | float | list[int] | list[float]
+
+#: Closed-loop metrics a facility reports every round (the final evaluation reports all).
+ROUND_METRICS: tuple[str, ...] = (
+    "rmse_vpd_kpa",
+    "std_vpd_kpa",
+    "overshoot_pct",
+    "energy_kwh_m2_day",
+    "time_in_band_pct",
+)
 
 
 @dataclass
@@ -222,7 +232,7 @@ class TieredClient:
         """Handle a TRAIN message."""
         t0 = time.perf_counter()
         fs = load_state(call.context, call.job)
-        received = received_parameters(call.msg.content["arrays"])
+        received = received_parameters(call.msg.content.array_records["arrays"])
         data = local_data(call)
         metrics: dict[str, float] = {}
         if call.cfg.eval.round_hours > 0:
@@ -235,7 +245,7 @@ class TieredClient:
                 start_day=call.cfg.eval.round_start_day,
                 final=False,
             )
-            metrics.update({f"eval.{k}": v for k, v in evals.items()})
+            metrics.update({f"eval.{k}": evals[k] for k in ROUND_METRICS if k in evals})
         trainer = self.trainer(call)
         trainer.load(self._full(call, fs, received))
         result, extra_records = self.local_round(call, trainer, fs, received)
@@ -288,7 +298,7 @@ class TieredClient:
         content = RecordDict(
             {
                 "arrays": arrays,
-                "metrics": MetricRecord(dict(metrics)),
+                "metrics": MetricRecord(dict[str, MetricValue](metrics)),
                 FACILITY_RECORD: facility_record(facility.facility_id, facility.crop_family),
             }
         )
@@ -300,7 +310,7 @@ class TieredClient:
         """Handle the final EVALUATE message: the deployed model over the long horizon."""
         t0 = time.perf_counter()
         fs = load_state(call.context, call.job)
-        received = received_parameters(call.msg.content["arrays"])
+        received = received_parameters(call.msg.content.array_records["arrays"])
         data = local_data(call)
         model = self.final_model(call, fs, received)
         metrics = evaluate_model(
@@ -321,7 +331,7 @@ class TieredClient:
             metrics.update({f"privacy.{k}": float(v) for k, v in spend.as_metrics().items()})
         return RecordDict(
             {
-                "metrics": MetricRecord(metrics),
+                "metrics": MetricRecord(dict[str, MetricValue](metrics)),
                 FACILITY_RECORD: facility_record(
                     facility_of(call.cfg, call.index).facility_id,
                     facility_of(call.cfg, call.index).crop_family,

@@ -20,13 +20,14 @@ from numpy.typing import NDArray
 from hierfedcea.config import RunConfig
 from hierfedcea.errors import ConfigError
 from hierfedcea.model import PIDMLP, paper_view
-from hierfedcea.sim import Facility, MLPPolicy, evaluate, make_dataset, make_fleet
+from hierfedcea.sim import Facility, MLPPolicy, Policy, evaluate, make_dataset, make_fleet
 from hierfedcea.sim.features import scale_features, scale_gains
 
 __all__ = [
     "FacilityData",
     "derived_seed",
     "evaluate_model",
+    "evaluate_policy",
     "facility_data",
     "facility_of",
     "train_generator",
@@ -146,6 +147,26 @@ def evaluate_model(
     if days <= 0:
         return {}
     policy = MLPPolicy(**paper_view(model))
+    return evaluate_policy(cfg, index, policy, days=days, start_day=start_day, final=final)
+
+
+def evaluate_policy(
+    cfg: RunConfig,
+    index: int,
+    policy: Policy,
+    *,
+    days: float,
+    start_day: int,
+    final: bool,
+) -> dict[str, float]:
+    """Closed-loop metrics of any ``policy`` at facility ``index``, as :func:`evaluate_model`.
+
+    Same weather, disturbances and sensor noise as :func:`evaluate_model` with the same
+    ``final`` flag, so a reference controller (e.g. the facility's oracle gains) can be
+    compared with the models a run deploys.
+    """
+    if days <= 0:
+        return {}
     seed = derived_seed(cfg.seed, index, _FINAL if final else _EVAL)
     (record,) = evaluate(
         [facility_of(cfg, index)], [policy], days=days, seed=seed, start_day=start_day

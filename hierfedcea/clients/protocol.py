@@ -31,6 +31,7 @@ Example (a project's own ClientApp)::
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 from flwr.app import ArrayRecord, ConfigRecord, MetricRecord, RecordDict
@@ -49,7 +50,7 @@ __all__ = [
 ]
 
 
-def received_parameters(record: ArrayRecord) -> dict[str, NDArray[np.generic]]:
+def received_parameters(record: ArrayRecord) -> dict[str, NDArray[Any]]:
     """Parameters of a server message by name (``"global/phys.weight"`` -> ``"phys.weight"``).
 
     Raises
@@ -58,7 +59,7 @@ def received_parameters(record: ArrayRecord) -> dict[str, NDArray[np.generic]]:
         If the server sent a local-tier key (the protocol never does) or a key without a
         tier prefix.
     """
-    out: dict[str, NDArray[np.generic]] = {}
+    out: dict[str, NDArray[Any]] = {}
     for key, value in record_to_arrays(record).items():
         tier, name = parse_record_key(key)
         if tier is Tier.LOCAL:
@@ -67,7 +68,7 @@ def received_parameters(record: ArrayRecord) -> dict[str, NDArray[np.generic]]:
     return out
 
 
-def shared_record(arrays: Mapping[str, NDArray[np.generic]], tier_map: TierMap) -> ArrayRecord:
+def shared_record(arrays: Mapping[str, NDArray[Any]], tier_map: TierMap) -> ArrayRecord:
     """The shared tiers of ``arrays`` under ``"<tier>/<name>"`` keys; the local tier is left out."""
     return arrays_to_record(
         {

@@ -25,7 +25,7 @@ from hierfedcea.privacy.ledger import PrivacyLedger
 
 __all__ = ["FacilityState", "load_state", "save_state"]
 
-Arrays = dict[str, NDArray[np.generic]]
+Arrays = dict[str, NDArray[Any]]
 
 
 @dataclass

@@ -296,7 +296,7 @@ class EngineConfig:
     pull_interval: float = 0.01
     round_timeout: float = 600.0
     checkpoint_every: int = 10
-    bytes_every: int = 1
+    bytes_every: int = 10
 
     def __post_init__(self) -> None:
         require(self.pull_interval > 0, f"pull_interval must be > 0. Found {self.pull_interval!r}")

@@ -156,7 +156,7 @@ class HierFedCEA(Strategy):
             self._identify(grid, [n for n in node_ids if n not in self.nodes], config)
         cfg = dict(config)
         cfg.update({"server-round": server_round, "proximal-mu": self.params.proximal_mu})
-        return [self._message(n, cfg, MessageType.TRAIN) for n in node_ids]
+        return self._messages(node_ids, cfg, MessageType.TRAIN)
 
     def aggregate_train(
         self, server_round: int, replies: Iterable[Message]
@@ -215,7 +215,7 @@ class HierFedCEA(Strategy):
         self._identify(grid, [n for n in node_ids if n not in self.nodes], config)
         cfg = dict(config)
         cfg["server-round"] = server_round
-        return [self._message(n, cfg, MessageType.EVALUATE) for n in node_ids]
+        return self._messages(node_ids, cfg, MessageType.EVALUATE)
 
     def aggregate_evaluate(
         self, server_round: int, replies: Iterable[Message]
@@ -283,16 +283,24 @@ class HierFedCEA(Strategy):
             if fid is not None and family is not None:
                 self.nodes[reply.metadata.src_node_id] = (fid, family)
 
-    def _message(self, node_id: int, cfg: dict[str, Any], message_type: str) -> Message:
-        fid, family = self.nodes.get(node_id, (None, None))
-        arrays = arrays_for(self._require_state(), fid, family, params=self.params)
-        content = RecordDict(
-            {
-                self.arrayrecord_key: arrays_to_record(arrays),
-                self.configrecord_key: ConfigRecord(cfg),
-            }
-        )
-        return Message(content=content, message_type=message_type, dst_node_id=node_id)
+    def _messages(self, node_ids: list[int], cfg: dict[str, Any], kind: str) -> list[Message]:
+        """One message per node; members of a cluster share one content (as FedAvg's do)."""
+        state = self._require_state()
+        config = ConfigRecord(cfg)
+        contents: dict[object, RecordDict] = {}
+        messages = []
+        for node_id in node_ids:
+            fid, family = self.nodes.get(node_id, (None, None))
+            key: tuple[str, str | None] = ("new", family)
+            if fid is not None and fid in state.registry:
+                key = ("known", state.registry[fid].cluster)
+            if key not in contents:
+                arrays = arrays_for(state, fid, family, params=self.params)
+                contents[key] = RecordDict(
+                    {self.arrayrecord_key: arrays_to_record(arrays), self.configrecord_key: config}
+                )
+            messages.append(Message(content=contents[key], message_type=kind, dst_node_id=node_id))
+        return messages
 
     def _to_reply(self, msg: Message) -> Reply:
         content = msg.content

@@ -8,7 +8,7 @@ and what Flower actually transmits (the deflated object tree of a message's cont
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Literal, overload
+from typing import Any, Literal, overload
 
 import numpy as np
 from flwr.app import Array, ArrayRecord, ConfigRecord, MetricRecord, RecordDict
@@ -33,7 +33,7 @@ __all__ = [
 ]
 
 
-def arrays_to_record(arrays: Mapping[str, NDArray[np.generic]]) -> ArrayRecord:
+def arrays_to_record(arrays: Mapping[str, NDArray[Any]]) -> ArrayRecord:
     """Pack named numpy arrays into an ArrayRecord (keys kept, C-contiguous copies)."""
     return ArrayRecord({k: Array(np.ascontiguousarray(v)) for k, v in arrays.items()})
 
@@ -41,14 +41,14 @@ def arrays_to_record(arrays: Mapping[str, NDArray[np.generic]]) -> ArrayRecord:
 @overload
 def record_to_arrays(
     record: ArrayRecord, *, strict: Literal[True] = ...
-) -> dict[str, NDArray[np.generic]]: ...
+) -> dict[str, NDArray[Any]]: ...
 @overload
 def record_to_arrays(
     record: ArrayRecord, *, strict: Literal[False]
-) -> dict[str, NDArray[np.generic] | None]: ...
+) -> dict[str, NDArray[Any] | None]: ...
 def record_to_arrays(
     record: ArrayRecord, *, strict: bool = True
-) -> dict[str, NDArray[np.generic]] | dict[str, NDArray[np.generic] | None]:
+) -> dict[str, NDArray[Any]] | dict[str, NDArray[Any] | None]:
     """Unpack an ArrayRecord.
 
     Parameters
@@ -59,7 +59,7 @@ def record_to_arrays(
         True: an array that cannot be decoded raises ``ReplyRejectedError``. False: it
         comes back as ``None`` (reply validation then rejects it, naming the key).
     """
-    out: dict[str, NDArray[np.generic] | None] = {}
+    out: dict[str, NDArray[Any] | None] = {}
     for key in record:
         try:
             out[key] = record[key].numpy()

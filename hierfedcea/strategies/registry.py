@@ -9,6 +9,7 @@ kept local, how the model is adapted), see :mod:`hierfedcea.methods`.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import torch
 from flwr.app import ArrayRecord
@@ -30,15 +31,16 @@ __all__ = ["STRATEGY_BUILDERS", "build_strategy", "initial_model"]
 Builder = Callable[[RunConfig, int], Strategy]
 
 
-def _flower_kwargs(num_nodes: int) -> dict[str, int | float]:
-    """Every node trains and evaluates every round; wait for the whole fleet."""
-    return {
-        "fraction_train": 1.0,
-        "fraction_evaluate": 1.0,
-        "min_train_nodes": num_nodes,
-        "min_evaluate_nodes": num_nodes,
-        "min_available_nodes": num_nodes,
-    }
+def _flower(cls: type[FedAvg], num_nodes: int, **extra: Any) -> Strategy:
+    """One of Flower's FedAvg-family strategies: every node trains and evaluates each round."""
+    return cls(
+        fraction_train=1.0,
+        fraction_evaluate=1.0,
+        min_train_nodes=num_nodes,
+        min_evaluate_nodes=num_nodes,
+        min_available_nodes=num_nodes,
+        **extra,
+    )
 
 
 def _hierfedcea(cfg: RunConfig, num_nodes: int) -> Strategy:
@@ -51,17 +53,15 @@ def _hierfedcea(cfg: RunConfig, num_nodes: int) -> Strategy:
 
 STRATEGY_BUILDERS: dict[str, Builder] = {
     "hierfedcea": _hierfedcea,
-    "fedavg": lambda cfg, n: FedAvg(**_flower_kwargs(n)),  # type: ignore[arg-type]
-    "fedprox": lambda cfg, n: FedProx(proximal_mu=cfg.training.prox_mu, **_flower_kwargs(n)),  # type: ignore[arg-type]
-    "fedper": lambda cfg, n: FedAvg(**_flower_kwargs(n)),  # type: ignore[arg-type]
-    "perfedavg": lambda cfg, n: FedAvg(**_flower_kwargs(n)),  # type: ignore[arg-type]
+    "fedavg": lambda cfg, n: _flower(FedAvg, n),
+    "fedprox": lambda cfg, n: _flower(FedProx, n, proximal_mu=cfg.training.prox_mu),
+    "fedper": lambda cfg, n: _flower(FedAvg, n),
+    "perfedavg": lambda cfg, n: _flower(FedAvg, n),
     "scaffold": lambda cfg, n: Scaffold(min_available_nodes=n),
     "local": lambda cfg, n: LocalOnly(min_available_nodes=n),
-    "krum": lambda cfg, n: Krum(
-        num_malicious_nodes=cfg.strategy.krum_byzantine, **_flower_kwargs(n)
-    ),  # type: ignore[arg-type]
-    "fedmedian": lambda cfg, n: FedMedian(**_flower_kwargs(n)),  # type: ignore[arg-type]
-    "fedtrimmedavg": lambda cfg, n: FedTrimmedAvg(beta=cfg.strategy.trim_beta, **_flower_kwargs(n)),  # type: ignore[arg-type]
+    "krum": lambda cfg, n: _flower(Krum, n, num_malicious_nodes=cfg.strategy.krum_byzantine),
+    "fedmedian": lambda cfg, n: _flower(FedMedian, n),
+    "fedtrimmedavg": lambda cfg, n: _flower(FedTrimmedAvg, n, beta=cfg.strategy.trim_beta),
 }
 
 

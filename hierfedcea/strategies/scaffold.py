@@ -15,8 +15,9 @@ with ``w_k = n_k / Σ n`` (the paper uses the unweighted mean; example weights m
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from logging import INFO, WARNING
+from typing import Any
 
 import numpy as np
 from flwr.app import ArrayRecord, ConfigRecord, Message, MessageType, MetricRecord, RecordDict
@@ -37,15 +38,15 @@ CONTROL_RECORD = "scaffold-c"
 #: ArrayRecord of a reply carrying the facility's control-variate change Δc_k.
 DELTA_CONTROL_RECORD = "scaffold-dc"
 
-Arrays = dict[str, NDArray[np.floating]]
+Arrays = dict[str, NDArray[Any]]
 
 
 def scaffold_update(
-    x: Mapping[str, NDArray[np.floating]],
-    c: Mapping[str, NDArray[np.floating]],
-    y: list[Mapping[str, NDArray[np.floating]]],
-    dc: list[Mapping[str, NDArray[np.floating]]],
-    num_examples: list[float],
+    x: Mapping[str, NDArray[Any]],
+    c: Mapping[str, NDArray[Any]],
+    y: Sequence[Mapping[str, NDArray[Any]]],
+    dc: Sequence[Mapping[str, NDArray[Any]]],
+    num_examples: Sequence[float],
     num_total: int,
 ) -> tuple[Arrays, Arrays]:
     """One SCAFFOLD server step (pure numpy).
@@ -195,11 +196,8 @@ class Scaffold(Strategy):
                         f"{name}[{k!r}] has a wrong shape or non-finite values"
                     )
         metrics = next(iter(content.metric_records.values()), None)
-        n = (
-            float(metrics["num-examples"])
-            if metrics is not None and "num-examples" in metrics
-            else 0.0
-        )
+        raw = metrics.get("num-examples", 0.0) if metrics is not None else 0.0
+        n = float(raw) if isinstance(raw, int | float) else 0.0
         if not (np.isfinite(n) and n > 0):
             raise ReplyRejectedError(f"num-examples must be > 0. Found {n!r}")
         return y, dc, n
