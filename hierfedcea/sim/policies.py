@@ -13,6 +13,7 @@ and computed inside the compiled kernel, so they cost nothing per step:
 from __future__ import annotations
 
 import dataclasses
+import numbers
 from collections.abc import Callable, Mapping
 from typing import Protocol, runtime_checkable
 
@@ -125,7 +126,12 @@ class ScaledPolicy:
     scale: tuple[float, float, float]
 
     def __post_init__(self) -> None:
-        if len(self.scale) != 3 or not all(np.isfinite(c) and c >= 0 for c in self.scale):
+        scale = self.scale
+        if (
+            not isinstance(scale, tuple)
+            or len(scale) != 3
+            or not all(isinstance(c, numbers.Real) and np.isfinite(c) and c >= 0 for c in scale)
+        ):
             raise ConfigError(f"scale must be three finite factors >= 0. Found {self.scale!r}")
 
     @classmethod

@@ -73,6 +73,8 @@ def test_policy_validation() -> None:
         MLPPolicy(np.zeros((3, 7)), np.zeros(3), np.zeros((3, 3)), np.array([0, np.nan, 0]))
     with pytest.raises(ConfigError, match="scale"):
         ScaledPolicy(FixedGainPolicy(1, 1, 1), (1.0, -1.0, 1.0))
+    with pytest.raises(ConfigError, match=r"Found 0\.5"):
+        ScaledPolicy(FixedGainPolicy(1, 1, 1), 0.5)  # type: ignore[arg-type]
     fac = make_fleet(1)[0]
     x = _operating_points(4)
     np.testing.assert_allclose(
