@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -70,6 +71,85 @@ def _weather_grid_cached(
     grid = np.stack([w.t_out_c, w.w_out, w.ghi_w_m2], axis=1)
     grid.flags.writeable = False
     return grid
+
+
+#: Runs at most this long (days) are prepared once and cached: the per-round evaluation of
+#: federated learning re-runs the same window with a new policy every round.
+_PREPARED_MAX_DAYS = 2.0
+
+
+@dataclass(frozen=True)
+class _Prepared:
+    """Everything of a run that does not depend on the policies (read-only; copy to mutate)."""
+
+    lanes: Lanes
+    weather: FloatArray
+    events: tuple[tuple[int, int, FloatArray, FloatArray], ...]  # (c0, n, weather, events)
+    rng: NDArray[np.uint64]
+    state: FloatArray
+    buffer: FloatArray
+
+
+def _prepare(
+    facs: tuple[Facility, ...],
+    seed: int,
+    start_day: int,
+    days: float,
+    disturbances: bool,
+    chunk: int,
+    lanes: Lanes | None = None,
+    weather: Sequence[WeatherSeries] | None = None,
+) -> _Prepared:
+    lanes = build_lanes(facs) if lanes is None else lanes
+    n_steps = round(days * 86400.0 / DT_S)
+    if weather is None:
+        wx_full = np.stack([_weather_grid(f, seed, start_day, days) for f in facs])
+    else:
+        wx_full = np.stack([np.stack([w.t_out_c, w.w_out, w.ghi_w_m2], axis=1) for w in weather])
+    ratio = round(GRID_DT_S / DT_S)
+    S, buf = _initial_state(
+        lanes,
+        wx_full[lanes.facility, 0, 0],
+        wx_full[lanes.facility, 0, 1],
+        wx_full[lanes.facility, 0, 2],
+    )
+    rng = np.array(
+        [
+            np.random.SeedSequence([seed, facs[fi].seed, 3, int(z)]).generate_state(1, np.uint64)[0]
+            | np.uint64(1)
+            for fi, z in zip(lanes.facility, lanes.zone, strict=True)
+        ],
+        dtype=np.uint64,
+    )
+    chunks = []
+    for c0 in range(0, n_steps, chunk):
+        n = min(chunk, n_steps - c0)
+        g0 = c0 // ratio
+        n_grid = (n + ratio - 1) // ratio + 1
+        wx = np.ascontiguousarray(wx_full[:, g0 : g0 + n_grid])
+        if wx.shape[1] < n_grid:
+            raise ConfigError(
+                f"weather covers {wx_full.shape[1]} grid points; the run needs {g0 + n_grid}"
+            )
+        ev = (
+            events(lanes, seed, start_day, c0 // 8640, n_grid, GRID_DT_S)
+            if disturbances
+            else np.zeros((lanes.n, n_grid, 2))
+        )
+        chunks.append((c0, n, wx, ev))
+    return _Prepared(lanes, wx_full, tuple(chunks), rng, S, buf)
+
+
+@functools.lru_cache(maxsize=256)
+def _prepared(
+    facs: tuple[Facility, ...],
+    seed: int,
+    start_day: int,
+    days: float,
+    disturbances: bool,
+    chunk: int,
+) -> _Prepared:
+    return _prepare(facs, seed, start_day, days, disturbances, chunk)
 
 
 def _policy_rows(
@@ -232,11 +312,20 @@ def simulate(
         )
     if chunk_days < 1:
         raise ConfigError(f"chunk_days must be >= 1. Found {chunk_days!r}")
-    lanes = build_lanes(facs) if lanes is None else lanes
     n_steps = round(days * 86400.0 / DT_S)
     if n_steps < 1:
         raise ConfigError(f"days is shorter than one 10-s step. Found {days!r}")
     warm = round(min(warmup_s, 0.25 * days * 86400.0) / DT_S)
+    chunk = chunk_days * 86400 // int(DT_S)
+    if lanes is None and weather is None and days <= _PREPARED_MAX_DAYS:
+        prep = _prepared(facs, int(seed), int(start_day), float(days), disturbances, chunk)
+    else:
+        prep = _prepare(
+            facs, int(seed), int(start_day), float(days), disturbances, chunk, lanes, weather
+        )
+    lanes, chunk_events, rng = prep.lanes, prep.events, prep.rng
+    S, buf = prep.state.copy(), prep.buffer.copy()
+    state0 = prep.state.copy()
 
     rows = [_policy_rows(pol, f) for pol, f in zip(pols, facs, strict=True)]
     kind = np.array([rows[i][0] for i in lanes.facility], dtype=np.int64)
@@ -244,47 +333,14 @@ def simulate(
     pnom = np.array([rows[i][2] for i in lanes.facility])
     callables = {i: r[3] for i, r in enumerate(rows) if r[3] is not None}
 
-    if weather is None:
-        wx_full = np.stack([_weather_grid(f, int(seed), int(start_day), float(days)) for f in facs])
-    else:
-        wx_full = np.stack([np.stack([w.t_out_c, w.w_out, w.ghi_w_m2], axis=1) for w in weather])
-    ratio = round(GRID_DT_S / DT_S)
-    S, buf = _initial_state(
-        lanes,
-        wx_full[lanes.facility, 0, 0],
-        wx_full[lanes.facility, 0, 1],
-        wx_full[lanes.facility, 0, 2],
-    )
-    state0 = S.copy()
     M = np.zeros((lanes.n, L.N_METRIC))
     LG = np.zeros((lanes.n, L.N_LEDGER))
-    rng = np.array(
-        [
-            np.random.SeedSequence([seed, facs[fi].seed, 3, int(z)]).generate_state(1, np.uint64)[0]
-            | np.uint64(1)
-            for fi, z in zip(lanes.facility, lanes.zone, strict=True)
-        ],
-        dtype=np.uint64,
-    )
+    rng = rng.copy()
     n_rec = n_steps // tr_every if tr_every else 0
     TR = np.zeros((lanes.n, n_rec, L.N_TRACE))
     gains = np.zeros((lanes.n, 3))
     runner = get_numba_runner() if backend == "numba" else run_numpy
-    chunk = chunk_days * 86400 // int(DT_S)
-    for c0 in range(0, n_steps, chunk):
-        n = min(chunk, n_steps - c0)
-        g0 = c0 // ratio
-        n_grid = (n + ratio - 1) // ratio + 1
-        wx = np.ascontiguousarray(wx_full[:, g0 : g0 + n_grid])
-        if wx.shape[1] < n_grid:
-            raise ConfigError(
-                f"weather covers {wx_full.shape[1]} grid points; the run needs {g0 + n_grid}"
-            )
-        ev = (
-            events(lanes, seed, start_day, c0 // 8640, n_grid, GRID_DT_S)
-            if disturbances
-            else np.zeros((lanes.n, n_grid, 2))
-        )
+    for c0, n, wx, ev in chunk_events:
         args = (
             lanes.params,
             pnom,
