@@ -52,8 +52,8 @@ def output_root(cfg: RunConfig) -> Path:
     return (Path.cwd() / "outputs" / time.strftime("run-%Y%m%d-%H%M%S")).resolve()
 
 
-def _wait_for_nodes(grid: Grid, expected: int) -> list[int]:
-    deadline = time.monotonic() + _NODE_WAIT_S
+def _wait_for_nodes(grid: Grid, expected: int, wait_s: float) -> list[int]:
+    deadline = time.monotonic() + wait_s
     nodes = list(grid.get_node_ids())
     while len(nodes) < expected and time.monotonic() < deadline:
         time.sleep(0.2)
@@ -101,8 +101,22 @@ def _late_joiner(
     return lambda server_round: others if server_round < cs.join_round else None
 
 
-def run_jobs(grid: Grid, cfg: RunConfig, *, echo: bool = True) -> Path:
-    """Run every job of ``cfg`` over ``grid``; return the run's output directory."""
+def run_jobs(
+    grid: Grid, cfg: RunConfig, *, echo: bool = True, node_wait_s: float = _NODE_WAIT_S
+) -> Path:
+    """Run every job of ``cfg`` over ``grid``; return the run's output directory.
+
+    Parameters
+    ----------
+    grid : Grid
+        The ServerApp's grid.
+    cfg : RunConfig
+        The run (its ``jobs`` are run in lockstep).
+    echo : bool
+        Print progress lines.
+    node_wait_s : float
+        How long to wait for ``num-facilities`` SuperNodes to connect before refusing.
+    """
     pull = getattr(grid, "pull_interval", None)
     if pull is not None:
         grid.pull_interval = cfg.engine.pull_interval  # type: ignore[attr-defined]
@@ -114,7 +128,7 @@ def run_jobs(grid: Grid, cfg: RunConfig, *, echo: bool = True) -> Path:
                 "every job must use the run's num-facilities "
                 f"({cfg.fleet.num_facilities}). Found {job_cfg.fleet.num_facilities}"
             )
-    nodes = _wait_for_nodes(grid, cfg.fleet.num_facilities)
+    nodes = _wait_for_nodes(grid, cfg.fleet.num_facilities, node_wait_s)
     root = output_root(cfg)
     root.mkdir(parents=True, exist_ok=True)
     names = [given or job_name(c) for given, c in entries]

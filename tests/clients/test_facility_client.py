@@ -99,7 +99,7 @@ def test_a_facility_count_that_does_not_match_the_federation_is_refused(tmp_path
     cfg = small()
     grid = InProcessGrid(client_app, 3, run_config=to_run_config(cfg))
     with pytest.raises(ConfigError, match="num-supernodes=4"):
-        run_jobs(grid, cfg, echo=False)
+        run_jobs(grid, cfg, echo=False, node_wait_s=0.5)
 
 
 def test_several_methods_multiplexed_in_one_run(tmp_path):
