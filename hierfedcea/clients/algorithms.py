@@ -43,12 +43,10 @@ from hierfedcea.privacy.calibration import PrivacyPlan, plan_privacy
 from hierfedcea.privacy.config import PrivacyConfig
 from hierfedcea.strategies.records import arrays_to_record, record_to_arrays
 from hierfedcea.strategies.registry import initial_model
-from hierfedcea.strategies.scaffold import CONTROL_RECORD, DELTA_CONTROL_RECORD
 from hierfedcea.tiers import SHARED_TIERS, Tier, TierMap, record_key
 from hierfedcea.training import LocalTrainer, LocalTrainResult
-from hierfedcea.training.baselines import perfedavg_round, scaffold_round
 
-__all__ = ["CLIENT_ALGORITHMS", "Call", "PerFedAvgClient", "ScaffoldClient", "TieredClient"]
+__all__ = ["Call", "TieredClient", "local_data", "trainer_for"]
 
 Arrays = dict[str, NDArray[Any]]
 MetricValue = int | float | list[int] | list[float]
@@ -171,7 +169,7 @@ def _calibrated(
 
 
 @lru_cache(maxsize=256)
-def _trainer(
+def trainer_for(
     tier_map: TierMap, plan: PrivacyPlan | None, batch_size: int, lr: float, mu: float
 ) -> LocalTrainer:
     """One model + trainer per settings per worker process, re-loaded for every facility."""
@@ -210,7 +208,7 @@ class TieredClient:
         """The cached trainer for this job's settings."""
         plan = _plan(call.cfg, call.tier_map, planning_examples(call))
         t = call.cfg.training
-        return _trainer(call.tier_map, plan, t.batch_size, t.lr, call.proximal_mu)
+        return trainer_for(call.tier_map, plan, t.batch_size, t.lr, call.proximal_mu)
 
     def local_round(
         self, call: Call, trainer: LocalTrainer, fs: FacilityState, received: Arrays
@@ -358,75 +356,3 @@ class TieredClient:
             save_state(call.context, call.job, fs)
             model = dict(state_arrays(trainer.model))
         return model
-
-
-# ---------------------------------------------------------------------------- SCAFFOLD
-class ScaffoldClient(TieredClient):
-    """SCAFFOLD option II (:func:`hierfedcea.training.baselines.scaffold_round`)."""
-
-    def local_round(
-        self, call: Call, trainer: LocalTrainer, fs: FacilityState, received: Arrays
-    ) -> tuple[LocalTrainResult, dict[str, ArrayRecord]]:
-        """E corrected steps; the reply also carries Δc_k; c_k stays in the facility's state."""
-        data = local_data(call)
-        c_rec = call.msg.content.array_records.get(CONTROL_RECORD)
-        result, new_c_k, delta_c = scaffold_round(
-            trainer,
-            data.X_train,
-            data.Y_train,
-            x=received,
-            c=received_parameters(c_rec) if c_rec is not None else {},
-            c_k=fs.extra or None,
-            steps=call.cfg.training.local_steps,
-            generator=train_generator(call.cfg, call.index, call.server_round),
-            ledger=fs.ledger,
-            server_round=call.server_round,
-        )
-        fs.extra = dict(new_c_k)
-        record = arrays_to_record({record_key(Tier.GLOBAL, n): v for n, v in delta_c.items()})
-        return result, {DELTA_CONTROL_RECORD: record}
-
-
-# ---------------------------------------------------------------------------- Per-FedAvg
-class PerFedAvgClient(TieredClient):
-    """Per-FedAvg, first order (:func:`hierfedcea.training.baselines.perfedavg_round`)."""
-
-    def local_round(
-        self, call: Call, trainer: LocalTrainer, fs: FacilityState, received: Arrays
-    ) -> tuple[LocalTrainResult, dict[str, ArrayRecord]]:
-        """E meta-steps, each two private gradient steps."""
-        data = local_data(call)
-        result = perfedavg_round(
-            trainer,
-            data.X_train,
-            data.Y_train,
-            steps=call.cfg.training.local_steps,
-            generator=train_generator(call.cfg, call.index, call.server_round),
-            ledger=fs.ledger,
-            server_round=call.server_round,
-        )
-        return result, {}
-
-    def deployed(self, call: Call, fs: FacilityState, received: Arrays) -> Arrays:
-        """The received model after one plain gradient step on local data (not released)."""
-        data = local_data(call)
-        adapt = _trainer(
-            call.tier_map, None, call.cfg.training.batch_size, call.cfg.training.lr, 0.0
-        )
-        adapt.load(super().deployed(call, fs, received))
-        adapt.train(
-            data.X_train,
-            data.Y_train,
-            steps=1,
-            generator=train_generator(call.cfg, call.index, call.server_round, stream=1),
-            account_spend=False,
-        )
-        return dict(state_arrays(adapt.model))
-
-
-#: Facility algorithm of each method (:data:`hierfedcea.methods.METHODS` ``client`` column).
-CLIENT_ALGORITHMS: dict[str, TieredClient] = {
-    "tiered": TieredClient(),
-    "scaffold": ScaffoldClient(),
-    "perfedavg": PerFedAvgClient(),
-}

@@ -15,16 +15,24 @@ import torch
 from flwr.app import Context, Message, RecordDict
 from flwr.clientapp import ClientApp
 
-from hierfedcea.clients.algorithms import CLIENT_ALGORITHMS, Call, TieredClient
+from hierfedcea.clients.algorithms import Call, TieredClient
+from hierfedcea.clients.baselines import PerFedAvgClient, ScaffoldClient
 from hierfedcea.clients.facility import facility_of
 from hierfedcea.clients.protocol import FACILITY_RECORD, facility_record
 from hierfedcea.config import RunConfig, from_run_config
 from hierfedcea.errors import ConfigError
 from hierfedcea.methods import method_spec
 
-__all__ = ["app", "facility_index", "job_config"]
+__all__ = ["CLIENT_ALGORITHMS", "app", "facility_index", "job_config"]
 
 app = ClientApp()
+
+#: Facility algorithm of each method (:data:`hierfedcea.methods.METHODS` ``client`` column).
+CLIENT_ALGORITHMS: dict[str, TieredClient] = {
+    "tiered": TieredClient(),
+    "scaffold": ScaffoldClient(),
+    "perfedavg": PerFedAvgClient(),
+}
 
 
 @lru_cache(maxsize=32)
