@@ -4,6 +4,7 @@ Usage::
 
     python -m hierfedcea.privacy.report [field=value ...] [--rounds 100] [--num-examples 10000]
         [--batch-size 64] [--local-steps 5] [--points 20] [--plot eps.png] [--json eps.json]
+        [--utility results/privacy.json]
 
 ``field=value`` overrides any :class:`~hierfedcea.privacy.config.PrivacyConfig` field, e.g.
 ``mode=facility noise_global=1.0 noise_cluster=1.0`` or ``target_epsilon_joint=8``.
@@ -13,8 +14,10 @@ It calibrates the configuration for the planned run (as a facility would), then 
 2. the epsilons after the planned rounds, joint first, RDP and PLD, beside the targets;
 3. epsilon against rounds (table) and, with ``--plot``, the same as a PNG.
 
-The utility column of the issue's report (RMSE of VPD against epsilon = infinity) needs
-federated runs and is added by the experiment layer; this module is the accounting half.
+The utility column (RMSE of VPD against epsilon = infinity) needs federated runs: the
+privacy-utility sweep of ``hierfedcea-experiments`` measures it, and ``--utility`` reads its
+summary (``<run>/summary/privacy.json`` or the committed ``results/privacy.json``) into the
+printed table and the JSON report.
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ from hierfedcea.privacy.accounting import JOINT, PrivacySpend
 from hierfedcea.privacy.calibration import PrivacyPlan, plan_privacy
 from hierfedcea.privacy.config import PrivacyConfig
 
-__all__ = ["epsilon_curve", "main", "parse_overrides", "plot_curve", "report_dict"]
+__all__ = ["epsilon_curve", "load_utility", "main", "parse_overrides", "plot_curve", "report_dict"]
 
 _TARGET_FIELDS = {
     "global": "target_epsilon_global",
@@ -87,8 +90,21 @@ def _targets(plan: PrivacyPlan) -> dict[str, float | None]:
     return out
 
 
-def report_dict(plan: PrivacyPlan, curve: Sequence[PrivacySpend]) -> dict[str, Any]:
-    """JSON-friendly report: plan, noise, final epsilons (joint first) and the curve."""
+def load_utility(path: str | Path) -> list[dict[str, Any]]:
+    """The utility rows of a privacy-sweep summary (its ``tables.utility``), or a bare list."""
+    data = json.loads(Path(path).read_text(encoding="utf-8"))
+    rows = data.get("tables", {}).get("utility") if isinstance(data, dict) else data
+    if not isinstance(rows, list):
+        raise ConfigError(f"no utility table in {path}: expected tables.utility or a list")
+    return rows
+
+
+def report_dict(
+    plan: PrivacyPlan,
+    curve: Sequence[PrivacySpend],
+    utility: Sequence[dict[str, Any]] | None = None,
+) -> dict[str, Any]:
+    """JSON-friendly report: plan, noise, final epsilons (joint first), curve, utility rows."""
     assert plan.noise is not None
     return {
         "config": dataclasses.asdict(plan.config),
@@ -102,7 +118,7 @@ def report_dict(plan: PrivacyPlan, curve: Sequence[PrivacySpend]) -> dict[str, A
         "targets": _targets(plan),
         "final": curve[-1].as_dict(),
         "curve": [s.as_dict() for s in curve],
-        "utility": None,  # RMSE of VPD vs epsilon = inf: needs federated runs
+        "utility": list(utility) if utility is not None else None,  # from --utility
     }
 
 
@@ -145,7 +161,11 @@ def _fmt(v: float | None) -> str:
     return "inf" if math.isinf(v) else f"{v:.3f}"
 
 
-def _print(plan: PrivacyPlan, curve: Sequence[PrivacySpend]) -> None:
+def _print(
+    plan: PrivacyPlan,
+    curve: Sequence[PrivacySpend],
+    utility: Sequence[dict[str, Any]] | None = None,
+) -> None:
     from rich.console import Console
     from rich.table import Table
 
@@ -182,7 +202,24 @@ def _print(plan: PrivacyPlan, curve: Sequence[PrivacySpend]) -> None:
         cells = [f"{_fmt(e.rdp)} / {_fmt(e.pld)}" for _, e in spend.rows()]
         table.add_row(str(spend.rounds), *cells)
     console.print(table)
-    console.print("utility (RMSE of VPD vs epsilon = inf): needs federated runs, not computed here")
+    if not utility:
+        console.print("utility (RMSE of VPD vs epsilon = inf): pass --utility <privacy.json>")
+        return
+    util = Table(title="utility: final fleet-mean RMSE of VPD vs epsilon = inf (measured)")
+    for col in ("method", "target eps (joint)", "spent RDP / PLD", "RMSE kPa", "vs inf"):
+        util.add_column(col, justify="right")
+    for r in utility:
+        target = "inf" if r.get("no_dp") else _fmt(r.get("target_epsilon_joint"))
+        spent = f"{_fmt(r.get('epsilon_joint_rdp'))} / {_fmt(r.get('epsilon_joint_pld'))}"
+        delta = r.get("delta_vs_inf_pct")
+        util.add_row(
+            str(r.get("method", "")),
+            target,
+            spent,
+            _fmt(r.get("rmse_vpd_kpa")),
+            "-" if delta is None else f"{delta:+.2f} %",
+        )
+    console.print(util)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -199,6 +236,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--points", type=int, default=20, help="rows of the epsilon curve")
     parser.add_argument("--plot", type=Path, default=None, help="write the curve to this PNG")
     parser.add_argument("--json", type=Path, default=None, help="write the report as JSON")
+    parser.add_argument(
+        "--utility", type=Path, default=None, help="privacy-sweep summary (privacy.json)"
+    )
     args = parser.parse_args(argv)
     try:
         cfg = parse_overrides(args.overrides)
@@ -213,17 +253,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             steps_per_round=args.local_steps,
             num_facilities=args.num_facilities,
         )
+        utility = load_utility(args.utility) if args.utility is not None else None
     except ConfigError as err:
         parser.error(str(err))
     points = max(1, min(args.points, plan.rounds))
     rounds = sorted({max(1, round(plan.rounds * k / points)) for k in range(1, points + 1)})
     curve = epsilon_curve(plan, rounds)
-    _print(plan, curve)
+    _print(plan, curve, utility)
     if args.plot is not None:
         plot_curve(curve, args.plot, _targets(plan))
         print(f"plot: {args.plot}")
     if args.json is not None:
-        args.json.write_text(json.dumps(report_dict(plan, curve), indent=2))
+        args.json.write_text(json.dumps(report_dict(plan, curve, utility), indent=2))
         print(f"json: {args.json}")
     return 0
 

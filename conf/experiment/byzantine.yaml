@@ -1,0 +1,30 @@
+# @package experiments.byzantine
+# Byzantine robustness (asserted in section IV-D, never shown): 10 / 20 / 30 % of the
+# facilities (drawn from the seed) send sign-flipped, scaled (x10) or Gaussian-noise
+# (std 1) shared-tier updates. Krum is told the true number of attackers.
+title: "Byzantine robustness"
+methods:
+  hierfedcea: {strategy: hierfedcea}
+  hierfedcea-no-trust: {strategy: hierfedcea, aggregation.trust: false}
+  fedavg: {strategy: fedavg}
+  krum: {strategy: krum}
+  fedmedian: {strategy: fedmedian}
+  fedtrimmedavg: {strategy: fedtrimmedavg}
+variants:
+  clean: {attack.kind: none, attack.fraction: 0.0}
+  sign-flip10: {attack.kind: sign-flip, attack.fraction: 0.1, aggregation.krum-byzantine: 3}
+  sign-flip20: {attack.kind: sign-flip, attack.fraction: 0.2, aggregation.krum-byzantine: 6}
+  sign-flip30: {attack.kind: sign-flip, attack.fraction: 0.3, aggregation.krum-byzantine: 9}
+  scale10: {attack.kind: scale, attack.fraction: 0.1, aggregation.krum-byzantine: 3}
+  scale20: {attack.kind: scale, attack.fraction: 0.2, aggregation.krum-byzantine: 6}
+  scale30: {attack.kind: scale, attack.fraction: 0.3, aggregation.krum-byzantine: 9}
+  gaussian10: {attack.kind: gaussian, attack.fraction: 0.1, aggregation.krum-byzantine: 3}
+  gaussian20: {attack.kind: gaussian, attack.fraction: 0.2, aggregation.krum-byzantine: 6}
+  gaussian30: {attack.kind: gaussian, attack.fraction: 0.3, aggregation.krum-byzantine: 9}
+profiles:
+  quick:   # 8 facilities: 2 attackers at 30 %; Krum needs n > 2 f + 2
+    select_variants: [clean, sign-flip30, scale30, gaussian30]
+    variants:
+      sign-flip30: {aggregation.krum-byzantine: 2}
+      scale30: {aggregation.krum-byzantine: 2}
+      gaussian30: {aggregation.krum-byzantine: 2}

@@ -1,0 +1,16 @@
+# @package experiments.coldstart
+# Cold start (section VIII-D): facility 0 joins at round `join-round`; before that it gets
+# no message. Each round is one day of operation: its local history grows by one day per
+# round (up to the 10-day window). Its per-round closed-loop evaluation is the curve.
+title: "Cold start"
+methods: [hierfedcea, fedavg, local]
+overrides:
+  coldstart.facility: 0
+  coldstart.join-round: 41
+  coldstart.days-per-round: 1.0
+analysis:
+  fraction: 0.85
+profiles:
+  quick:
+    overrides:
+      coldstart.join-round: 5

@@ -1,0 +1,14 @@
+# @package experiments.privacy
+# Privacy-utility sweep (section VIII-C). Epsilon is the JOINT record-level guarantee of
+# everything a facility releases (both shared tiers, and the noised local tier) at
+# delta = 1e-5 over the planned rounds, calibrated before training and split equally over
+# the tiers' inverse noise variance; epsilon = inf is privacy.mode = none.
+title: "Privacy-utility sweep"
+methods: [hierfedcea]
+variants:
+  eps1: {privacy.target-epsilon-joint: 1.0}
+  eps2: {privacy.target-epsilon-joint: 2.0}
+  eps4: {privacy.target-epsilon-joint: 4.0}
+  eps8: {privacy.target-epsilon-joint: 8.0}
+  eps16: {privacy.target-epsilon-joint: 16.0}
+  epsinf: {privacy.mode: none}

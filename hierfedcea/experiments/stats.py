@@ -1,0 +1,219 @@
+"""The statistics of the results report: confidence intervals, paired tests, time to a level.
+
+Pure functions of numbers (no run outputs, no flwr): the report code gathers the numbers,
+these functions do the maths, with scipy where scipy has it.
+
+* :func:`mean_ci` — mean and two-sided Student-t confidence interval over seeds
+  (``scipy.stats.t.interval`` on ``scipy.stats.sem``);
+* :func:`paired_wilcoxon` — the Wilcoxon signed-rank test of paired observations
+  (``scipy.stats.wilcoxon``, two-sided, zero differences dropped as in Wilcoxon's
+  original method);
+* :func:`rounds_to_threshold` — the first model round whose metric is below a level;
+* :func:`days_to_fraction` — the first day a performance reaches a fraction of a reference.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import stats as st
+
+from hierfedcea.errors import ConfigError
+
+__all__ = [
+    "MeanCI",
+    "WilcoxonResult",
+    "days_to_fraction",
+    "mean_ci",
+    "paired_wilcoxon",
+    "relative_change_pct",
+    "rounds_to_threshold",
+]
+
+
+@dataclass(frozen=True)
+class MeanCI:
+    """A mean with its two-sided confidence interval.
+
+    Attributes
+    ----------
+    mean : float
+        Sample mean (NaN if no value).
+    half_width : float
+        Half-width of the interval (NaN with fewer than 2 values).
+    n : int
+        Number of finite values used.
+    confidence : float
+        Confidence level, e.g. 0.95.
+    """
+
+    mean: float
+    half_width: float
+    n: int
+    confidence: float
+
+    @property
+    def low(self) -> float:
+        """Lower end of the interval."""
+        return self.mean - self.half_width
+
+    @property
+    def high(self) -> float:
+        """Upper end of the interval."""
+        return self.mean + self.half_width
+
+
+def _finite(values: Sequence[float] | np.ndarray) -> NDArray[np.float64]:
+    a: NDArray[np.float64] = np.asarray(values, dtype=np.float64).ravel()
+    return a[np.isfinite(a)]
+
+
+def mean_ci(values: Sequence[float] | np.ndarray, confidence: float = 0.95) -> MeanCI:
+    """Mean and Student-t confidence interval of the finite ``values``.
+
+    The interval is ``mean +- t_{(1+c)/2, n-1} * s / sqrt(n)`` (``scipy.stats.t.interval``);
+    with one value its half-width is NaN, with identical values 0.
+
+    Raises
+    ------
+    ConfigError
+        If ``confidence`` is not in (0, 1).
+    """
+    if not 0.0 < confidence < 1.0:
+        raise ConfigError(f"confidence must be in (0, 1). Found {confidence!r}")
+    a = _finite(values)
+    if a.size == 0:
+        return MeanCI(math.nan, math.nan, 0, confidence)
+    mean = float(a.mean())
+    if a.size < 2:
+        return MeanCI(mean, math.nan, 1, confidence)
+    if np.ptp(a) == 0.0:  # identical values: no spread (sem would be rounding noise)
+        return MeanCI(mean, 0.0, int(a.size), confidence)
+    sem = float(st.sem(a))
+    low, _ = st.t.interval(confidence, df=a.size - 1, loc=mean, scale=sem)
+    return MeanCI(mean, mean - float(low), int(a.size), confidence)
+
+
+@dataclass(frozen=True)
+class WilcoxonResult:
+    """A two-sided Wilcoxon signed-rank test of paired samples ``a`` and ``b``.
+
+    Attributes
+    ----------
+    statistic : float
+        scipy's statistic (the smaller of the signed-rank sums); NaN if not computable.
+    pvalue : float
+        Two-sided p-value; NaN if there are no non-zero differences.
+    n_pairs : int
+        Pairs with both values finite.
+    n_nonzero : int
+        Pairs with a non-zero difference (the ones the test ranks).
+    median_difference : float
+        Median of ``a - b`` over the finite pairs.
+    """
+
+    statistic: float
+    pvalue: float
+    n_pairs: int
+    n_nonzero: int
+    median_difference: float
+
+
+def paired_wilcoxon(
+    a: Sequence[float] | np.ndarray, b: Sequence[float] | np.ndarray
+) -> WilcoxonResult:
+    """Wilcoxon signed-rank test of ``a`` against ``b`` (same length, paired by position).
+
+    Pairs where either value is not finite are dropped; zero differences are dropped before
+    ranking (``zero_method="wilcox"``).  scipy picks the exact null distribution for small
+    samples without ties and the normal approximation otherwise.
+
+    Raises
+    ------
+    ConfigError
+        If ``a`` and ``b`` differ in length.
+    """
+    x = np.asarray(a, dtype=float).ravel()
+    y = np.asarray(b, dtype=float).ravel()
+    if x.shape != y.shape:
+        raise ConfigError(f"paired samples must have equal length. Found {x.size} and {y.size}")
+    keep = np.isfinite(x) & np.isfinite(y)
+    d = x[keep] - y[keep]
+    n_pairs = int(d.size)
+    nonzero = int(np.count_nonzero(d))
+    median = float(np.median(d)) if n_pairs else math.nan
+    if nonzero == 0:
+        return WilcoxonResult(math.nan, math.nan, n_pairs, 0, median)
+    res = st.wilcoxon(x[keep], y[keep], zero_method="wilcox", alternative="two-sided")
+    return WilcoxonResult(float(res.statistic), float(res.pvalue), n_pairs, nonzero, median)
+
+
+def rounds_to_threshold(
+    model_rounds: Sequence[int], values: Sequence[float], threshold: float
+) -> int | None:
+    """The first model round whose value is strictly below ``threshold`` (None if never).
+
+    Parameters
+    ----------
+    model_rounds : sequence of int
+        Round of the model each value measures (0 = the initial model, r = the model after
+        r aggregations), in any order.
+    values : sequence of float
+        The metric of that model (e.g. the fleet-mean RMSE of VPD, kPa); NaN never counts.
+    threshold : float
+        The level, same unit as ``values``.
+    """
+    if len(model_rounds) != len(values):
+        raise ConfigError(
+            f"need one value per round. Found {len(model_rounds)} rounds, {len(values)} values"
+        )
+    below = [
+        int(r)
+        for r, v in zip(model_rounds, values, strict=True)
+        if math.isfinite(v) and v < threshold
+    ]
+    return min(below) if below else None
+
+
+def days_to_fraction(
+    days: Sequence[float],
+    performance: Sequence[float],
+    reference: Sequence[float],
+    fraction: float = 0.85,
+) -> float | None:
+    """The first day on which ``performance >= fraction * reference`` (None if never).
+
+    Parameters
+    ----------
+    days : sequence of float
+        Day of each observation (e.g. days since the facility joined), in any order.
+    performance, reference : sequence of float
+        The newcomer's performance and the reference performance (e.g. the fleet average)
+        at the same observations; larger is better.  NaN never counts.
+    fraction : float
+        Required share of the reference, in (0, 1] (paper: 0.85).
+    """
+    if not 0.0 < fraction <= 1.0:
+        raise ConfigError(f"fraction must be in (0, 1]. Found {fraction!r}")
+    if not len(days) == len(performance) == len(reference):
+        raise ConfigError(
+            "days, performance and reference must have equal length. Found "
+            f"{len(days)}, {len(performance)}, {len(reference)}"
+        )
+    hits = [
+        float(d)
+        for d, p, ref in zip(days, performance, reference, strict=True)
+        if math.isfinite(p) and math.isfinite(ref) and p >= fraction * ref
+    ]
+    return min(hits) if hits else None
+
+
+def relative_change_pct(value: float, reference: float) -> float:
+    """``100 * (value - reference) / reference`` (NaN if the reference is 0 or not finite)."""
+    if not (math.isfinite(value) and math.isfinite(reference)) or reference == 0.0:
+        return math.nan
+    return 100.0 * (value - reference) / reference

@@ -1,0 +1,87 @@
+"""Turn a run directory into summaries: ``summary/<experiment>.json`` and one CSV per table.
+
+The summaries are small (numbers, curves, no raw rounds) and are what ``results/`` commits:
+the report (:mod:`hierfedcea.experiments.report`) reads only them and the paper's figures.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from hierfedcea.experiments.analysis import ANALYSES
+from hierfedcea.experiments.collect import Outputs
+from hierfedcea.results import atomic_write_json
+
+__all__ = ["read_summaries", "summarize", "write_csv"]
+
+
+def _cell(value: Any) -> Any:
+    if isinstance(value, list | tuple | dict):
+        return json.dumps(value)
+    return value
+
+
+def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    """Write ``rows`` (dicts) as CSV; columns in first-seen order, lists as JSON."""
+    columns = list(dict.fromkeys(k for r in rows for k in r))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="", encoding="utf-8") as fh:
+        writer = csv.DictWriter(fh, fieldnames=columns)
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: _cell(row.get(k)) for k in columns})
+
+
+def summarize(output_dir: Path, summary_dir: Path | None = None, *, echo: bool = True) -> Path:
+    """Analyse every experiment of ``output_dir``; return the summary directory.
+
+    Writes ``<summary_dir>/<experiment>.json`` (setup, tables, facts, curves, missing jobs),
+    ``<experiment>-<table>.csv`` and ``run.json`` (profile, wall times of the runs).
+    """
+    outputs = Outputs(output_dir)
+    summary_dir = Path(summary_dir or outputs.output_dir / "summary")
+    summary_dir.mkdir(parents=True, exist_ok=True)
+    for name in outputs.experiments:
+        analysis = ANALYSES.get(name)
+        if analysis is None:
+            continue
+        t0 = time.perf_counter()
+        summary = analysis(outputs, name).to_dict()
+        summary["profile"] = outputs.profile
+        atomic_write_json(summary_dir / f"{name}.json", summary)
+        for table, rows in summary["tables"].items():
+            write_csv(summary_dir / f"{name}-{table}.csv", rows)
+        if echo:
+            print(f"summary {name}: {time.perf_counter() - t0:.1f} s", flush=True)
+    manifest = outputs.manifest
+    runs = manifest.get("runs", {})
+    atomic_write_json(
+        summary_dir / "run.json",
+        {
+            "profile": outputs.profile,
+            "experiments": outputs.experiments,
+            "jobs": len(manifest.get("jobs", {})),
+            "runs": {
+                name: {k: v for k, v in info.items() if k != "jobs"} | {"jobs": len(info["jobs"])}
+                for name, info in runs.items()
+            },
+            "total_run_seconds": sum(float(r.get("wall_seconds", 0.0)) for r in runs.values()),
+            "jobs_per_experiment": {
+                e: len(manifest["experiments"][e]["rows"]) for e in outputs.experiments
+            },
+        },
+    )
+    return summary_dir
+
+
+def read_summaries(summary_dir: Path) -> dict[str, dict[str, Any]]:
+    """Every ``<experiment>.json`` of ``summary_dir`` (and ``run.json`` as ``"_run"``)."""
+    out: dict[str, dict[str, Any]] = {}
+    for path in sorted(Path(summary_dir).glob("*.json")):
+        key = "_run" if path.stem == "run" else path.stem
+        out[key] = json.loads(path.read_text(encoding="utf-8"))
+    return out

@@ -1,0 +1,186 @@
+"""The analyses and verdicts on hand-made outputs (no simulation runs)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hierfedcea.config import RunConfig, to_run_config, with_overrides
+from hierfedcea.experiments.analysis import coldstart as cold
+from hierfedcea.experiments.analysis.table2 import analyze_table2, method_metrics
+from hierfedcea.experiments.collect import JobOutput, Outputs
+from hierfedcea.experiments.report import evaluate_claims, load_paper
+from hierfedcea.results import JobRecorder
+
+K = 4
+IDS = [f"F{i:02d}" for i in range(K)]
+
+
+def write_job(
+    root: Path, name: str, overrides: dict, rmse: list[float], curve: list[list[float]]
+) -> Path:
+    """A job directory as a run leaves it: config.json, rounds.jsonl (curve[r][k]), final.json."""
+    cfg = with_overrides(RunConfig(), {"num-facilities": K, **overrides})
+    rec = JobRecorder(root / name)
+    rec.write_config({"run_config": to_run_config(cfg), "job": name, "index": 0})
+    for r, values in enumerate(curve, start=1):
+        rec.append_round(
+            {
+                "round": r,
+                "eval_model_round": r - 1,
+                "facilities": {
+                    fid: {"eval.rmse_vpd_kpa": v}
+                    for fid, v in zip(IDS, values, strict=True)
+                    if v is not None
+                },
+                "bytes_up": {},
+                "bytes_down": {},
+            }
+        )
+    rec.write_final(
+        {
+            "facilities": {
+                fid: {
+                    "rmse_vpd_kpa": v,
+                    "std_vpd_kpa": v,
+                    "overshoot_pct": 10.0,
+                    "energy_kwh_m2_day": 2.0,
+                }
+                for fid, v in zip(IDS, rmse, strict=True)
+            }
+        }
+    )
+    rec.close()
+    return root / name
+
+
+def test_rounds_to_threshold_reads_the_model_round(tmp_path):
+    curve = [[0.2] * K, [0.15] * K, [0.11, 0.09, 0.1, 0.1], [0.09] * K]  # fleet means .2 .15 .1 .09
+    job = JobOutput("j", write_job(tmp_path, "j", {"strategy": "fedavg"}, [0.1] * K, curve))
+    xs, ys = job.curve()
+    assert xs == [0, 1, 2, 3]
+    assert ys[2] == pytest.approx(0.1)
+    m = method_metrics(job, threshold=0.10)
+    assert m["rounds_to_threshold"] == 3  # 0.1 is not < 0.1; the model after 3 aggregations is
+    assert m["worst_rmse_vpd_kpa"] == 0.1
+    assert method_metrics(job, threshold=0.05)["rounds_to_threshold"] is None
+
+
+def manifest(root: Path, rows: list[dict], jobs: dict[str, dict]) -> None:
+    (root / "manifest.json").write_text(
+        json.dumps(
+            {
+                "profile": "hand",
+                "experiments": {"table2": {"rows": rows, "analysis": {}}},
+                "jobs": jobs,
+            }
+        )
+    )
+
+
+def test_table2_energy_reduction_and_wilcoxon_pairing(tmp_path):
+    rng = np.random.default_rng(0)
+    rows, jobs = [], {}
+    for seed in range(3):
+        base = rng.uniform(0.06, 0.1, K)
+        for method, shift in (("local", 0.02), ("current-tl", 0.0), ("hierfedcea", 0.001)):
+            name = f"{method}-{seed}"
+            write_job(
+                tmp_path, name, {"strategy": method, "seed": seed}, list(base + shift), [[0.2] * K]
+            )
+            rows.append({"method": method, "variant": "", "axes": {}, "seed": seed, "job": name})
+            jobs[name] = {"status": "done", "dir": name}
+    manifest(tmp_path, rows, jobs)
+    s = analyze_table2(Outputs(tmp_path))
+    by = {r["method"]: r for r in s.tables["main"]}
+    assert by["local"]["energy_reduction_pct_n"] == 0
+    assert by["hierfedcea"]["energy_reduction_pct_mean"] == pytest.approx(0.0)  # same energy
+    assert by["hierfedcea"]["wilcoxon_vs_current-tl_pairs"] == 3 * K
+    # every pair differs by +0.001: all positive ranks, the normal approximation's p is tiny
+    assert by["hierfedcea"]["wilcoxon_vs_current-tl_p"] < 0.01
+    assert by["hierfedcea"]["wilcoxon_vs_current-tl_median_diff"] == pytest.approx(0.001)
+    assert by["hierfedcea"]["rounds_label"] == "> 100"  # T of the config, not the rounds run
+    assert by["current-tl"]["rounds_label"] == "> 100"  # no "pooled" meta: read as federated
+
+
+def test_cold_start_days_to_85_percent(tmp_path, monkeypatch):
+    # oracle RMSE 0.05 everywhere; facility 0 joins at round 3 and improves 0.1 -> 0.05
+    monkeypatch.setattr(cold, "oracle_rmse", lambda job: dict.fromkeys(IDS, 0.05))
+    fleet = [0.06] * (K - 1)
+    curve = [
+        [None, *fleet],
+        [None, *fleet],
+        [0.10, *fleet],
+        [0.08, *fleet],
+        [0.07, *fleet],
+        [0.065, *fleet],
+    ]
+    path = write_job(
+        tmp_path,
+        "c",
+        {
+            "strategy": "hierfedcea",
+            "coldstart.facility": 0,
+            "coldstart.join-round": 3,
+            "coldstart.days-per-round": 2.0,
+        },
+        [0.06] * K,
+        curve,
+    )
+    c = cold.newcomer_curve(JobOutput("c", path))
+    assert c["days"] == [0.0, 2.0, 4.0, 6.0]
+    assert c["performance"] == pytest.approx([0.5, 0.625, 0.05 / 0.07, 0.05 / 0.065])
+    assert c["fleet_performance"] == pytest.approx([0.05 / 0.06] * 4)
+    # 85 % of 0.8333 = 0.7083: 0.7143 on day 4 is the first to reach it
+    from hierfedcea.experiments.stats import days_to_fraction
+
+    assert days_to_fraction(c["days"], c["performance"], c["fleet_performance"]) == 4.0
+
+
+def _summaries(p_equiv: float, h: float, c: float, rounds_h: float | None) -> dict:
+    paper = load_paper()
+    methods = {}
+    for m in paper["table2"]["methods"]:
+        methods[m] = {
+            "method": m,
+            "rmse_vpd_kpa_mean": {"hierfedcea": h, "centralized": c}.get(m, 0.09),
+            "rmse_vpd_kpa_ci95": 0.002,
+            "energy_reduction_pct_mean": 30.0,
+            "energy_reduction_pct_ci95": 5.0,
+            "rounds_median": {"hierfedcea": rounds_h, "fedavg": None}.get(m, 50.0),
+            "rounds_label": "x",
+            "wilcoxon_vs_current-tl_p": p_equiv,
+            "wilcoxon_vs_current-tl_median_diff": 0.001,
+            "wilcoxon_vs_current-tl_pairs": 150,
+        }
+    vs = {
+        m: {"wilcoxon_p": 0.001, "wilcoxon_median_diff": -0.01, "wilcoxon_pairs": 150}
+        for m in methods
+    }
+    facts = {
+        "methods": methods,
+        "hierfedcea_vs": vs,
+        "wilcoxon_against": "current-tl",
+        "rounds_T": 100,
+    }
+    return {"table2": {"facts": facts | {"threshold_kpa": 0.1}}}
+
+
+def test_verdicts_follow_the_rules():
+    paper = load_paper()
+    claims = {c.key: c for c in evaluate_claims(_summaries(0.4, 0.066, 0.064, 50.0), paper)}
+    assert claims["equivalent-to-current-tl"].verdict == "reproduced"  # p >= 0.05
+    assert claims["within-6pct-of-centralized"].verdict == "reproduced"  # +3.1 %
+    assert claims["hierfedcea-beats-fedavg"].verdict == "reproduced"  # p < 0.05, -27 % vs -31 %
+    assert claims["rounds-hierfedcea"].verdict == "reproduced"  # 50 in 40-60
+    # FedAvg not reached in T = 100: the speed-up is at least 100 / 50 = 2x < 0.75 x 3.6
+    assert claims["speedup-vs-fedavg"].verdict == "differs"
+    assert claims["speedup-vs-fedavg"].ours.startswith(">= 2.0x")
+    claims = {c.key: c for c in evaluate_claims(_summaries(0.01, 0.075, 0.064, 0.0), paper)}
+    assert claims["equivalent-to-current-tl"].verdict == "not reproduced"
+    assert claims["within-6pct-of-centralized"].verdict == "not reproduced"  # +17 %
+    assert claims["rounds-hierfedcea"].verdict == "not reproduced"  # met by the initial model
+    assert claims["rmse-hierfedcea"].verdict == "differs"  # 0.075 +- .002 vs 0.068 +- .003

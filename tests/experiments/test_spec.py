@@ -1,0 +1,170 @@
+"""Experiment specs: profiles, job matrices, shared jobs, the repository's configs."""
+
+from __future__ import annotations
+
+import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from hierfedcea.errors import ConfigError
+from hierfedcea.experiments.cli import CONF_DIR, load_plan
+from hierfedcea.experiments.spec import deep_merge, plan_jobs, spec_from_mapping
+
+COMMON = {"seeds": [0, 1], "overrides": {"num-facilities": 4, "num-server-rounds": 2}}
+
+
+def test_profile_blocks_merge_over_the_definition():
+    data = {
+        "methods": ["fedavg", "hierfedcea"],
+        "grid": {"fleet.heterogeneity": ["iid", "full"]},
+        "overrides": {"eval.final-days": 1.0},
+        "profiles": {"quick": {"seeds": [3], "overrides": {"num-server-rounds": 5}}},
+    }
+    spec = spec_from_mapping("het", data, "quick", COMMON)
+    assert spec.seeds == (3,)
+    overrides = dict(spec.overrides)
+    assert overrides == {"num-facilities": 4, "num-server-rounds": 5, "eval.final-days": 1.0}
+    cells = spec.cells()
+    assert len(cells) == 2 * 2 * 1
+    method, variant, _axes, seed, job = cells[0]
+    assert (method, variant, seed) == ("fedavg", "", 3)
+    assert dict(job)["fleet.heterogeneity"] == "iid"
+    assert dict(job)["strategy"] == "fedavg"
+    # without its own block the experiment takes the common profile as it is
+    assert spec_from_mapping("het", data, "full", COMMON).seeds == (0, 1)
+
+
+def test_methods_as_a_mapping_and_selected_variants():
+    data = {
+        "methods": {
+            "plain": {"strategy": "hierfedcea"},
+            "nt": {"strategy": "hierfedcea", "aggregation.trust": False},
+        },
+        "variants": {"clean": {}, "flip": {"attack.kind": "sign-flip", "attack.fraction": 0.25}},
+        "profiles": {"quick": {"select_variants": ["flip"]}},
+    }
+    spec = spec_from_mapping("byz", data, "quick", COMMON)
+    assert [v for v, _ in spec.variants] == ["flip"]
+    jobs = [dict(c[4]) for c in spec.cells()]
+    assert {j["aggregation.trust"] for j in jobs if "aggregation.trust" in j} == {False}
+    assert all(j["attack.kind"] == "sign-flip" for j in jobs)
+    with pytest.raises(ConfigError, match="select_variants"):
+        spec_from_mapping(
+            "byz", {**data, "profiles": {"quick": {"select_variants": ["nope"]}}}, "quick", COMMON
+        )
+
+
+def test_identical_jobs_of_two_experiments_run_once():
+    a = spec_from_mapping("a", {"methods": ["fedavg", "local"]}, "quick", COMMON)
+    b = spec_from_mapping(
+        "b",
+        {"methods": ["fedavg"], "grid": {"fleet.heterogeneity": ["full", "iid"]}},
+        "quick",
+        COMMON,
+    )
+    plan = plan_jobs([a, b])
+    # fedavg at heterogeneity "full" (the default) is the same job in both experiments
+    assert len(plan.rows) == 4 + 4
+    assert len(plan.jobs) == 4 + 2
+    rows_b = plan.rows_of("b")
+    shared = {r.job for r in rows_b if dict(r.axes)["fleet.heterogeneity"] == "full"}
+    assert shared == {"fedavg-seed0", "fedavg-seed1"}
+    assert {j.kind for j in plan.jobs} == {"federated"}
+
+
+def test_a_different_job_with_a_taken_name_gets_the_experiment_suffix():
+    a = spec_from_mapping("a", {"methods": ["fedavg"]}, "quick", COMMON)
+    b = spec_from_mapping(
+        "b", {"methods": ["fedavg"], "overrides": {"training.lr": 0.05}}, "quick", COMMON
+    )
+    names = {j.name for j in plan_jobs([a, b]).jobs}
+    assert names == {"fedavg-seed0", "fedavg-seed1", "fedavg-seed0-b", "fedavg-seed1-b"}
+
+
+@pytest.mark.parametrize(
+    ("data", "match"),
+    [
+        ({"methods": ["nope"]}, "strategy"),
+        ({"methods": []}, "strategy"),
+        ({"methods": ["fedavg"], "colour": 1}, "unknown keys"),
+        ({"methods": ["fedavg"], "seeds": [-1]}, "seeds"),
+        ({"methods": ["fedavg"], "grid": {"seed": []}}, "no values"),
+        ({"methods": ["fedavg"], "overrides": {"x": [1]}}, "bool, int, float or str"),
+    ],
+)
+def test_bad_specs_are_refused(data, match):
+    with pytest.raises(ConfigError, match=match):
+        spec_from_mapping("bad", data, "quick", COMMON)
+
+
+def test_a_bad_override_key_is_refused_when_planned():
+    spec = spec_from_mapping(
+        "bad", {"methods": ["fedavg"], "overrides": {"no.such-key": 1}}, "quick", COMMON
+    )
+    with pytest.raises(ConfigError, match="unknown override"):
+        plan_jobs([spec])
+
+
+def test_deep_merge():
+    assert deep_merge({"a": {"b": 1, "c": 2}, "l": [1]}, {"a": {"c": 3}, "l": [2]}) == {
+        "a": {"b": 1, "c": 3},
+        "l": [2],
+    }
+
+
+def _compose(*overrides):
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose(config_name="experiments", overrides=list(overrides))
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
+def test_the_repository_configs_plan_every_experiment():
+    settings, specs, plan = load_plan(_compose("experiment=all", "profile=full"))
+    assert settings.profile == "full"
+    names = [s.name for s in specs]
+    assert names == [
+        "table2",
+        "heterogeneity",
+        "privacy",
+        "coldstart",
+        "communication",
+        "byzantine",
+        "ablations",
+    ]
+    table2 = plan.rows_of("table2")
+    assert len(table2) == 9 * 5  # 9 methods x 5 seeds
+    assert {r.method for r in table2} == {
+        "local",
+        "centralized",
+        "current-tl",
+        "fedavg",
+        "fedprox",
+        "scaffold",
+        "perfedavg",
+        "fedper",
+        "hierfedcea",
+    }
+    assert sum(j.kind == "pooled" for j in plan.jobs) == 10
+    cfg = next(j for j in plan.jobs if j.name == "hierfedcea-seed0").config
+    assert (cfg.fleet.num_facilities, cfg.num_server_rounds, cfg.eval.final_days) == (
+        30,
+        100,
+        180.0,
+    )
+    # the privacy sweep varies the joint target, and inf is privacy off
+    eps = {r.variant for r in plan.rows_of("privacy")}
+    assert eps == {"eps1", "eps2", "eps4", "eps8", "eps16", "epsinf"}
+    # communication adds no job: it reads Table II's
+    assert {r.job for r in plan.rows_of("communication")} <= {r.job for r in table2}
+
+
+def test_the_quick_profile_is_small():
+    _, _, quick = load_plan(_compose("experiment=all", "profile=quick"))
+    _, _, full = load_plan(_compose("experiment=all", "profile=full"))
+    assert len(quick.jobs) < len(full.jobs) / 4
+    assert {j.config.fleet.num_facilities for j in quick.jobs} == {8}
+
+
+def test_unknown_profile_is_refused():
+    with pytest.raises(ConfigError, match="profile"):
+        load_plan(_compose("experiment=table2", "profile=huge"))
