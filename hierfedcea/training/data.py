@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Sequence
 
 import numpy as np
@@ -17,13 +18,31 @@ __all__ = ["ArrayLike", "as_matrix", "mse", "predict", "sgd_update"]
 ArrayLike = NDArray[np.floating] | torch.Tensor
 
 
+#: Tensors already found finite (by id: a weak reference and the version counter at the
+#: time). A facility's cached dataset is checked once, not on every round; any in-place
+#: change bumps the version, and an entry dies with its tensor.
+_FINITE: dict[int, tuple[weakref.ref[torch.Tensor], int]] = {}
+
+
+def _known_finite(t: torch.Tensor) -> bool:
+    entry = _FINITE.get(id(t))
+    return entry is not None and entry[0]() is t and entry[1] == t._version
+
+
+def _mark_finite(t: torch.Tensor) -> None:
+    key = id(t)
+    _FINITE[key] = (weakref.ref(t, lambda _: _FINITE.pop(key, None)), t._version)
+
+
 def as_matrix(a: ArrayLike, dtype: torch.dtype, name: str) -> torch.Tensor:
     """``a`` as a 2-D tensor of ``dtype`` (no copy when possible); refuse NaN/Inf."""
     t = a if isinstance(a, torch.Tensor) else torch.from_numpy(np.asarray(a))
     if t.ndim != 2:
         raise ConfigError(f"{name} must be 2-D (n, features). Found shape {tuple(t.shape)}")
-    if not bool(torch.isfinite(t).all()):
-        raise ConfigError(f"{name} contains NaN or Inf")
+    if not _known_finite(t):
+        if not bool(torch.isfinite(t).all()):
+            raise ConfigError(f"{name} contains NaN or Inf")
+        _mark_finite(t)
     return t.to(dtype)
 
 
