@@ -8,3 +8,6 @@ methods:
   no-refine: {strategy: hierfedcea, aggregation.refine: false}
   flat-tiers: {strategy: hierfedcea, aggregation.tier-map: flat}
   no-prox: {strategy: hierfedcea, training.prox-mu: 0.0}
+profiles:
+  full:   # Table II's setting (its HierFedCEA jobs are shared) on 3 seeds
+    seeds: [0, 1, 2]

@@ -14,3 +14,6 @@ profiles:
   quick:
     overrides:
       coldstart.join-round: 5
+  full:   # the curve is the per-round evaluation; the final evaluation is not used here
+    overrides:
+      eval.final-days: 1.0

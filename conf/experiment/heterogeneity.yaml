@@ -8,3 +8,10 @@ profiles:
   quick:
     grid:
       fleet.heterogeneity: [iid, med, full]
+  # 15 fleets x 3 seeds: its own jobs (the Full level too), so every level is evaluated alike;
+  # 30-day final evaluation and no per-round evaluation to fit the 3-hour budget.
+  full:
+    seeds: [0, 1, 2]
+    overrides:
+      eval.final-days: 30.0
+      eval.round-hours: 0.0

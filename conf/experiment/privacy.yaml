@@ -12,3 +12,9 @@ variants:
   eps8: {privacy.target-epsilon-joint: 8.0}
   eps16: {privacy.target-epsilon-joint: 16.0}
   epsinf: {privacy.mode: none}
+profiles:
+  full:   # 3 seeds, 30-day final evaluation, no per-round evaluation (3-hour budget)
+    seeds: [0, 1, 2]
+    overrides:
+      eval.final-days: 30.0
+      eval.round-hours: 0.0

@@ -45,6 +45,9 @@ class RunnerOptions:
     ----------
     max_jobs_per_run : int
         Federated jobs multiplexed in one ``flwr run``.
+    max_datasets_per_run : int
+        Facility datasets (fleets x facilities) one ``flwr run`` may touch (see
+        :func:`group_jobs`).
     pooled_workers : int
         Processes of the pooled baselines.
     resume : bool
@@ -62,6 +65,7 @@ class RunnerOptions:
     """
 
     max_jobs_per_run: int = 64
+    max_datasets_per_run: int = 240
     pooled_workers: int = 2
     resume: bool = True
     echo: bool = True
@@ -87,14 +91,42 @@ def read_manifest(output_dir: Path) -> dict[str, Any]:
     return data
 
 
-def group_jobs(jobs: Sequence[JobSpec], max_jobs: int) -> list[list[JobSpec]]:
-    """Federated jobs in runs: same facility count, at most ``max_jobs`` each, order kept."""
-    by_k: dict[int, list[JobSpec]] = {}
+def _fleet_key(job: JobSpec) -> tuple[str, int]:
+    cfg = job.config
+    return cfg.fleet.heterogeneity, cfg.seed
+
+
+def group_jobs(
+    jobs: Sequence[JobSpec], max_jobs: int, max_datasets: int = 240
+) -> list[list[JobSpec]]:
+    """Federated jobs in runs of one facility count, ``max_jobs`` and ``max_datasets`` at most.
+
+    ``max_datasets`` counts facility datasets: distinct fleets x facilities.  Jobs are packed
+    fleet by fleet (heterogeneity, seed), in their order of appearance.  The dataset cap keeps
+    every dataset a run needs inside each Ray worker's memo of datasets
+    (:func:`hierfedcea.clients.facility.facility_data` keeps 256): a run whose jobs touch
+    more datasets than that would regenerate them on every message.
+    """
+    by_k: dict[int, dict[tuple[str, int], list[JobSpec]]] = {}
     for job in jobs:
-        by_k.setdefault(job.config.fleet.num_facilities, []).append(job)
-    groups = []
-    for members in by_k.values():
-        groups += [members[i : i + max_jobs] for i in range(0, len(members), max_jobs)]
+        fleets = by_k.setdefault(job.config.fleet.num_facilities, {})
+        fleets.setdefault(_fleet_key(job), []).append(job)
+    groups: list[list[JobSpec]] = []
+    for k, fleets in by_k.items():
+        per_run = max(1, max_datasets // k)
+        current: list[JobSpec] = []
+        seen: set[tuple[str, int]] = set()
+        for key, members in fleets.items():
+            for job in members:
+                if current and (
+                    len(current) >= max_jobs or (key not in seen and len(seen) >= per_run)
+                ):
+                    groups.append(current)
+                    current, seen = [], set()
+                current.append(job)
+                seen.add(key)
+        if current:
+            groups.append(current)
     return groups
 
 
@@ -350,7 +382,7 @@ def execute(
     t_start = time.perf_counter()
     federated = manifest.pending([j for j in plan.jobs if j.kind == "federated"])
     pooled = manifest.pending([j for j in plan.jobs if j.kind == "pooled"])
-    groups = group_jobs(federated, options.max_jobs_per_run)
+    groups = group_jobs(federated, options.max_jobs_per_run, options.max_datasets_per_run)
     reused = len(plan.jobs) - len(federated) - len(pooled)
     _say(options)(
         f"{len(plan.jobs)} jobs ({reused} already done): {len(federated)} federated in "
