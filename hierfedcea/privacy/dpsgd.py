@@ -17,6 +17,8 @@ per-sample gradients of ``nn.Linear``, convolutions, embeddings, norms, ...), fe
 activations a forward hook records and the backprops from one ``torch.autograd.grad`` call
 on the layers' outputs.  This avoids ``GradSampleModule``'s full backward hooks, which cost
 more than the whole rest of a step on the 36-parameter model (``benchmarks/dp_step.py``).
+For the paper's :class:`~hierfedcea.model.PIDMLP` under MSE the backprops come in closed
+form instead (:mod:`hierfedcea.privacy.pidmlp_grads`; same Opacus layer functions, tested equal).
 A model with a trainable layer Opacus has no grad sampler for falls back to Opacus's
 ``GradSampleModule`` (functorch per-sample gradients), with the same results.  Models with
 buffers (e.g. BatchNorm) are refused, as Opacus's ``ModuleValidator`` does.
@@ -38,8 +40,10 @@ from opacus.validators import ModuleValidator
 from torch import nn
 
 from hierfedcea.errors import ConfigError
+from hierfedcea.model import PIDMLP
 from hierfedcea.privacy.config import TierNoise
 from hierfedcea.privacy.noise import RandomSource
+from hierfedcea.privacy.pidmlp_grads import PIDMLPSampleGradients
 from hierfedcea.tiers import TierMap
 
 __all__ = [
@@ -199,6 +203,12 @@ class TieredDPSGD:
         self.coord_std = std[self.coord_group]
         self.noisy = bool((std > 0).any())
         self.per_sample = PerSampleGradients(model, self.params)
+        # the paper's MLP under MSE: closed-form backprops, same Opacus per-sample functions
+        self.fast = (
+            PIDMLPSampleGradients(model, self.params)
+            if type(model) is PIDMLP and loss_fn is mse_per_example
+            else None
+        )
 
     @property
     def dim(self) -> int:
@@ -237,5 +247,8 @@ class TieredDPSGD:
         self, x: torch.Tensor, y: torch.Tensor, source: RandomSource, expected_batch_size: float
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """One private gradient on the batch ``(x, y)``: ``(gradient (D,), losses (batch,))``."""
-        grads, losses = self.per_sample(x, y, self.loss_fn)
+        if self.fast is not None:
+            grads, losses = self.fast(x, y)
+        else:
+            grads, losses = self.per_sample(x, y, self.loss_fn)
         return self.privatize(grads, source, expected_batch_size), losses
