@@ -239,9 +239,15 @@ def require_real(name: str, value: object, low: float = -math.inf, high: float =
     """Return ``value`` if it is a finite real number in [low, high], else raise ConfigError."""
     f = _finite_real(value)
     if f is None or not low <= f <= high:
-        lo = "" if low == -math.inf else f" >= {low}"
-        hi = "" if high == math.inf else f" <= {high}"
-        raise ConfigError(f"{name} must be a finite number{lo}{hi}. Found {value!r}")
+        if low > -math.inf and high < math.inf:
+            bound = f" in [{low}, {high}]"
+        elif low > -math.inf:
+            bound = f" >= {low}"
+        elif high < math.inf:
+            bound = f" <= {high}"
+        else:
+            bound = ""
+        raise ConfigError(f"{name} must be a finite number{bound}. Found {value!r}")
     return f
 
 
