@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import time
 import traceback
+from collections import deque
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from logging import ERROR, WARNING
@@ -141,6 +142,8 @@ class MultiplexRunner:
         Save checkpointable strategies every this many rounds (0: only at the end).
     bytes_every : int
         Size every message every this many rounds, and in round 1 and the last.
+    window : int
+        Messages outstanding per node at a time (see :meth:`exchange`).
     progress : callable, optional
         ``f(round, max_round, jobs, seconds)`` called after each round (progress display).
     """
@@ -154,6 +157,7 @@ class MultiplexRunner:
         pull_interval: float = 0.01,
         checkpoint_every: int = 10,
         bytes_every: int = 1,
+        window: int = 2,
         progress: Callable[[int, int, Sequence[Job], float], None] | None = None,
     ) -> None:
         names = [j.name for j in jobs]
@@ -165,12 +169,22 @@ class MultiplexRunner:
         self.pull_interval = pull_interval
         self.checkpoint_every = checkpoint_every
         self.bytes_every = bytes_every
+        if window < 1:
+            raise ValueError(f"window must be >= 1. Found {window!r}")
+        self.window = window
         self.progress = progress
         self._timing: dict[str, dict[str, float]] = {}
 
     # ------------------------------------------------------------------ exchange
     def exchange(self, messages: Sequence[Message]) -> dict[str, Message]:
         """Push ``messages`` and pull replies until all arrive or the timeout passes.
+
+        Messages are pushed in a window of at most :attr:`window` outstanding per node: the
+        next one for a node goes out when its previous reply arrives. Flower's simulation
+        engine hands each node one message per 0.1 s tick anyway, and its in-memory link
+        scans every stored message for every node on every tick, so pushing all jobs'
+        messages at once (1050 for 35 jobs of 30 facilities) only burns a core in that scan.
+        Replies are pulled at ``pull_interval``, less often while many are pending.
 
         Pushing sets each message's ``metadata.message_id``; a message the link refuses
         (e.g. addressed to an unknown node) is logged and not waited for.
@@ -180,28 +194,51 @@ class MultiplexRunner:
         dict
             ``{sent message id: reply}`` for the replies that arrived.
         """
-        if not messages:
-            return {}
-        pending = set(self.grid.push_messages(messages))
-        refused = [m.metadata.dst_node_id for m in messages if m.metadata.message_id not in pending]
-        if refused:
-            log(WARNING, "the link refused %d messages (to nodes %s)", len(refused), refused[:10])
+        queues: dict[int, deque[Message]] = {}
+        for m in messages:
+            queues.setdefault(m.metadata.dst_node_id, deque()).append(m)
+        pending: dict[str, int] = {}  # message id -> node id
+        refused: list[int] = []
+
+        def push(batch: list[Message]) -> None:
+            if not batch:
+                return
+            accepted = set(self.grid.push_messages(batch))
+            for m in batch:
+                if m.metadata.message_id in accepted:
+                    pending[m.metadata.message_id] = m.metadata.dst_node_id
+                else:
+                    refused.append(m.metadata.dst_node_id)
+
+        def take(node: int, count: int) -> list[Message]:
+            queue = queues.get(node)
+            out: list[Message] = []
+            while queue and len(out) < count:
+                out.append(queue.popleft())
+            return out
+
+        push([m for node in queues for m in take(node, self.window)])
         replies: dict[str, Message] = {}
         deadline = time.monotonic() + self.round_timeout
-        while pending and time.monotonic() < deadline:
+        while (pending or any(queues.values())) and time.monotonic() < deadline:
+            if not pending:  # every outstanding message was refused: push the next ones
+                push([m for node in queues for m in take(node, self.window)])
+                continue
+            refill: list[Message] = []
             for reply in self.grid.pull_messages(list(pending)):
                 rid = reply.metadata.reply_to_message_id
                 replies[rid] = reply
-                pending.discard(rid)
+                node = pending.pop(rid, None)
+                if node is not None:
+                    refill.extend(take(node, 1))
+            push(refill)
             if pending:
-                time.sleep(self.pull_interval)
-        if pending:
-            log(
-                WARNING,
-                "%d replies missing after %.0f s; going on",
-                len(pending),
-                self.round_timeout,
-            )
+                time.sleep(min(0.5, max(self.pull_interval, 2e-4 * len(pending))))
+        if refused:
+            log(WARNING, "the link refused %d messages (to nodes %s)", len(refused), refused[:10])
+        missing = len(pending) + sum(len(q) for q in queues.values())
+        if missing:
+            log(WARNING, "%d replies missing after %.0f s; going on", missing, self.round_timeout)
         return replies
 
     def _active(self, server_round: int) -> list[Job]:

@@ -164,6 +164,7 @@ def run_jobs(
         pull_interval=cfg.engine.pull_interval,
         checkpoint_every=cfg.engine.checkpoint_every,
         bytes_every=cfg.engine.bytes_every,
+        window=cfg.engine.window,
         progress=printer,
     )
     t0 = time.perf_counter()

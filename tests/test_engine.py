@@ -129,3 +129,39 @@ def test_config_record_carries_the_job():
     record = job.config_record(5, {"x": 1})
     assert dict(record) == {"job-index": 3, "job-name": "n", "server-round": 5, "x": 1}
     assert isinstance(record, ConfigRecord)
+
+
+class CountingGrid(InProcessGrid):
+    """Records, at every push, how many messages each node has outstanding (not yet pulled)."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.outstanding: dict[int, int] = {}
+        self.peak = 0
+
+    def push_messages(self, messages):
+        messages = list(messages)
+        for m in messages:
+            n = m.metadata.dst_node_id
+            self.outstanding[n] = self.outstanding.get(n, 0) + 1
+            self.peak = max(self.peak, self.outstanding[n])
+        return super().push_messages(messages)
+
+    def pull_messages(self, message_ids):
+        replies = list(super().pull_messages(message_ids))
+        for r in replies:
+            self.outstanding[r.metadata.src_node_id] -= 1
+        return replies
+
+
+@pytest.mark.parametrize("window", [1, 2, 5])
+def test_messages_go_out_in_a_window_per_node_and_results_do_not_depend_on_it(tmp_path, window):
+    grid = CountingGrid(echo_client, num_nodes=3)
+    jobs = [
+        make_job(tmp_path / str(window), f"j{i}", i, FedAvg(min_available_nodes=3), rounds=2)
+        for i in range(4)
+    ]
+    MultiplexRunner(grid, jobs, window=window).run()
+    assert grid.peak == min(window, 4)
+    for i, job in enumerate(jobs):
+        np.testing.assert_allclose(record_to_arrays(job.arrays)["global/w"], [2.0 * (i + 1)] * 3)

@@ -291,12 +291,16 @@ class EngineConfig:
     bytes_every : int
         Measure the serialized size of every message every this many rounds (and in round 1
         and the last); sizing a message costs ~0.3 ms (Flower hashes its object tree).
+    window : int
+        Messages outstanding per facility at a time when several jobs share a run (the
+        simulation engine delivers one per node per 0.1 s and scans all stored messages).
     """
 
     pull_interval: float = 0.01
     round_timeout: float = 600.0
     checkpoint_every: int = 10
     bytes_every: int = 10
+    window: int = 2
 
     def __post_init__(self) -> None:
         require(self.pull_interval > 0, f"pull_interval must be > 0. Found {self.pull_interval!r}")
@@ -306,3 +310,4 @@ class EngineConfig:
             f"checkpoint_every must be >= 0. Found {self.checkpoint_every!r}",
         )
         require(self.bytes_every >= 1, f"bytes_every must be >= 1. Found {self.bytes_every!r}")
+        require(self.window >= 1, f"window must be >= 1. Found {self.window!r}")
