@@ -26,7 +26,7 @@ profiles:
     seeds: [0]
     overrides:
       num-facilities: 8
-      num-server-rounds: 10
+      num-server-rounds: 8
       eval.round-hours: 6.0
       eval.final-days: 2.0
       eval.final-start-day: 10

@@ -13,7 +13,7 @@ analysis:
 profiles:
   quick:
     overrides:
-      coldstart.join-round: 5
+      coldstart.join-round: 4
   full:   # the curve is the per-round evaluation; the final evaluation is not used here
     overrides:
       eval.final-days: 1.0

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import time
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +18,7 @@ from hierfedcea.experiments.analysis import ANALYSES
 from hierfedcea.experiments.collect import Outputs
 from hierfedcea.results import atomic_write_json
 
-__all__ = ["read_summaries", "summarize", "write_csv"]
+__all__ = ["busy_seconds", "read_summaries", "summarize", "write_csv"]
 
 
 def _cell(value: Any) -> Any:
@@ -69,13 +71,41 @@ def summarize(output_dir: Path, summary_dir: Path | None = None, *, echo: bool =
                 name: {k: v for k, v in info.items() if k != "jobs"} | {"jobs": len(info["jobs"])}
                 for name, info in runs.items()
             },
-            "total_run_seconds": sum(float(r.get("wall_seconds", 0.0)) for r in runs.values()),
+            "total_run_seconds": busy_seconds(runs.values()),
             "jobs_per_experiment": {
                 e: len(manifest["experiments"][e]["rows"]) for e in outputs.experiments
+            },
+            "experiment_seconds": {
+                e: busy_seconds(
+                    r
+                    for r in runs.values()
+                    if {row["job"] for row in manifest["experiments"][e]["rows"]} & set(r["jobs"])
+                )
+                for e in outputs.experiments
             },
         },
     )
     return summary_dir
+
+
+def busy_seconds(runs: Iterable[dict[str, Any]]) -> float:
+    """Wall time covered by ``runs`` (their [start, start + wall] intervals merged).
+
+    Runs that overlap (the pooled baselines run beside the ``flwr run`` s) count once;
+    the idle time between two invocations is not counted.
+    """
+    spans = sorted(
+        (float(r["started_at"]), float(r["started_at"]) + float(r.get("wall_seconds", 0.0)))
+        for r in runs
+        if "started_at" in r
+    )
+    total, end = 0.0, -math.inf
+    for start, stop in spans:
+        if stop <= end:
+            continue
+        total += stop - max(start, end)
+        end = stop
+    return total
 
 
 def read_summaries(summary_dir: Path) -> dict[str, dict[str, Any]]:

@@ -96,3 +96,15 @@ def test_days_to_fraction():
 def test_relative_change():
     assert relative_change_pct(0.11, 0.10) == pytest.approx(10.0)
     assert math.isnan(relative_change_pct(1.0, 0.0))
+
+
+def test_busy_seconds_merges_overlapping_runs():
+    from hierfedcea.experiments.summarize import busy_seconds
+
+    runs = [
+        {"started_at": 0.0, "wall_seconds": 100.0},  # a flwr run
+        {"started_at": 10.0, "wall_seconds": 50.0},  # the pooled baselines beside it
+        {"started_at": 1000.0, "wall_seconds": 20.0},  # a later invocation
+    ]
+    assert busy_seconds(runs) == 120.0
+    assert busy_seconds([]) == 0.0

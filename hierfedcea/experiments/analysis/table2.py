@@ -4,7 +4,8 @@ Per method and seed, from the final evaluation (``final.json``, the deployed mod
 ``eval.final-days``):
 
 * RMSE, std and overshoot of VPD and HVAC energy: means over the fleet's facilities;
-* worst-facility RMSE: the largest facility RMSE of the fleet;
+* worst-facility RMSE: the largest facility RMSE of the fleet; median-facility RMSE (robust
+  to a few facilities whose loop the deployed gains destabilise);
 * energy reduction vs Local-Only: ``100 (E_local - E) / E_local`` of the fleet means, same seed
   (same fleet and weather);
 * rounds to fleet RMSE < threshold: the first model round whose per-round fleet-mean RMSE
@@ -18,6 +19,7 @@ and weather under both methods.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -44,6 +46,8 @@ def method_metrics(job: JobOutput, threshold: float) -> dict[str, Any]:
     """One job's Table II figures (fleet means, worst facility, rounds to threshold)."""
     out: dict[str, Any] = {m: job.fleet_mean(m) for m in METRICS}
     out["worst_rmse_vpd_kpa"] = job.fleet_max("rmse_vpd_kpa")
+    rmse = [v for v in job.values("rmse_vpd_kpa").values() if math.isfinite(v)]
+    out["median_rmse_vpd_kpa"] = float(np.median(rmse)) if rmse else math.nan
     out["epsilon_joint_rdp"] = job.fleet_mean("privacy.epsilon-joint-rdp")
     if job.pooled:
         out["rounds_to_threshold"] = None
@@ -94,7 +98,7 @@ def analyze_table2(outputs: Outputs, experiment: str = "table2") -> Summary:
     for method in order:
         seeds = per[method]
         row: dict[str, Any] = {"method": method, "seeds": sorted(seeds)}
-        for metric in (*METRICS, "worst_rmse_vpd_kpa", "epsilon_joint_rdp"):
+        for metric in (*METRICS, "worst_rmse_vpd_kpa", "median_rmse_vpd_kpa", "epsilon_joint_rdp"):
             row.update(ci_fields(metric, [seeds[s][metric] for s in sorted(seeds)]))
         ref = per.get(reference, {})
         reductions = [

@@ -9,7 +9,7 @@ from hierfedcea.experiments.report.claims import Claim
 from hierfedcea.experiments.report.format import ci, num, pct, pvalue, table
 from hierfedcea.progress import format_seconds
 
-__all__ = ["SECTIONS", "setup_section", "verdict_rules"]
+__all__ = ["SECTIONS", "methods_section", "setup_section", "verdict_rules"]
 
 Summaries = dict[str, dict[str, Any]]
 
@@ -59,13 +59,16 @@ def setup_section(s: Summaries) -> str:
         f"{first['privacy_delta']:g} for every federated method unless the experiment varies it.",
         f"* Final evaluation: the deployed models in closed loop for {first['final_eval_days']:g} "
         f"days from day {first['final_eval_start_day_of_year']} of the year "
-        f"({_day_span(first['final_eval_start_day_of_year'], first['final_eval_days'])}: "
-        "winter into summer), every zone, weather and disturbances seeded per facility, identical "
-        "for every method of a seed.",
+        f"({_day_span(first['final_eval_start_day_of_year'], first['final_eval_days'])} of a "
+        "simulated year, each facility's own climate zone), every zone, weather and disturbances "
+        "seeded per facility, identical for every method of a seed.",
         f"* Per-round evaluation: each facility runs the model it received for "
-        f"{first['round_eval_hours']:g} h from day {first['round_eval_start_day_of_year']} "
-        "(the same window, weather and noise every round); this gives the convergence curves, "
-        "rounds to the threshold and the cold-start curves.",
+        f"{first['round_eval_hours']:g} h from midnight of day "
+        f"{first['round_eval_start_day_of_year']} (the same window, weather and noise every "
+        "round; the first hour or quarter of the run is warm-up and not scored; facilities "
+        "switch their lights on at 0, 6, 12 or 18 h, so the window holds day-time control for "
+        "some and night-time control for others); this gives the convergence curves, rounds "
+        "to the threshold and the cold-start curves.",
     ]
     differing = {
         k: v
@@ -113,6 +116,45 @@ def _section(
     return "\n\n".join(p for p in parts if p) + _missing(summary)
 
 
+#: What each baseline is and where it comes from (the paper's section VII-B list).
+_METHOD_NOTES: dict[str, tuple[str, str]] = {
+    "local": ("nothing shared; each facility trains its own model", "Local-Only"),
+    "centralized": ("raw data pooled; one model (see Table II)", "upper bound"),
+    "current-tl": ("raw data pooled; pre-train on the others, fine-tune", "deployed system"),
+    "fedavg": ("all 36 parameters averaged (Flower FedAvg)", "McMahan et al. 2017"),
+    "fedprox": ("FedAvg + proximal term mu = 0.01 (Flower FedProx)", "Li et al. 2020"),
+    "scaffold": ("FedAvg + control variates c, c_k (option II)", "Karimireddy et al. 2020"),
+    "perfedavg": ("first-order MAML steps; deploys after one local step", "Fallah et al. 2020"),
+    "fedper": ("output layer personal, the rest averaged", "Arivazhagan et al. 2019"),
+    "hierfedcea": ("tier 1 trust-weighted, tier 2 per crop cluster, tier 3 local", "the paper"),
+    "krum": ("one update chosen by Krum (Flower Krum)", "Blanchard et al. 2017"),
+    "fedmedian": ("coordinate-wise median (Flower FedMedian)", "Yin et al. 2018"),
+    "fedtrimmedavg": ("coordinate-wise trimmed mean, beta 0.2 (Flower)", "Yin et al. 2018"),
+}
+
+
+def methods_section() -> str:
+    """The methods compared: what each shares and its source."""
+    from hierfedcea.methods import METHODS
+
+    rows = []
+    for name, (what, source) in _METHOD_NOTES.items():
+        spec = METHODS.get(name)
+        local = spec.client if spec is not None else "pooled (no Flower)"
+        prox = "yes" if spec is not None and spec.prox else "no"
+        rows.append([name, what, local, prox, source])
+    return "\n\n".join(
+        [
+            "## Methods",
+            "Every method trains the same 7-3-3 PID MLP from the same round-0 model with the "
+            "same local trainer (E SGD steps of batch B, lr, Poisson batches, MSE on scaled "
+            "gains) and is evaluated by the same closed-loop simulation; the federated ones "
+            "run through Flower's simulation engine, many jobs multiplexed in one `flwr run`.",
+            table(["method", "what is shared", "facility algorithm", "proximal", "source"], rows),
+        ]
+    )
+
+
 def _figs(figures: list[str], prefix: str) -> str:
     return "\n\n".join(f"![{f}]({prefix}/{f})" for f in figures)
 
@@ -152,6 +194,7 @@ def _table2(
                 "-" if p.get("rounds") is None else str(p["rounds"]),
                 str(r.get("rounds_label", "-")),
                 ci(r["worst_rmse_vpd_kpa_mean"], r["worst_rmse_vpd_kpa_ci95"]),
+                ci(r.get("median_rmse_vpd_kpa_mean"), r.get("median_rmse_vpd_kpa_ci95")),
                 pvalue(r.get(f"wilcoxon_vs_{against}_p")),
                 num(r["epsilon_joint_rdp_mean"], 1),
             ]
@@ -169,10 +212,24 @@ def _table2(
         "rounds paper",
         "rounds ours",
         "worst facility RMSE",
+        "median facility RMSE",
         f"Wilcoxon p vs {against}",
         "joint eps (RDP)",
     ]
     facts = t2["facts"]
+    setup = t2["setup"]
+    k, t, e = setup["facilities"], setup["rounds_T"], setup["local_steps_E"]
+    pooled_note = (
+        f"Centralized trains one model on the pooled training data of all {k} facilities for "
+        f"K T E = {k * t * e} SGD steps of batch {setup['batch_size_B']} (lr {setup['lr']:g}, "
+        "Poisson batches, MSE: the federated methods' own trainer), as many minibatches as the "
+        "whole federated fleet draws over the run but applied in sequence to one model, with "
+        "no DP noise, no client drift and no aggregation loss: an upper bound on what sharing "
+        "data buys one shared model, not on personalisation (it has none). Current-TL "
+        f"pre-trains, for each facility, on the other {k - 1} facilities' pooled data for "
+        f"{(k - 1) * t * e} steps and fine-tunes every parameter on its own data for {t * e} "
+        "steps (what Local-Only trains in all). Both pool raw data: no DP."
+    )
     blocks = [
         f"Means over seeds with 95 % Student-t intervals (`{t2['setup']['rounds_T']}` rounds; "
         "RMSE, std and overshoot of VPD in kPa / kPa / %, means over the fleet's facilities of "
@@ -183,6 +240,7 @@ def _table2(
         f"under {against} on the same seed ({len(t2['tables']['main'][0].get('seeds', []))} "
         "seeds x all facilities). The last column is the joint epsilon each facility spent "
         "(Local-Only, Centralized and Current-TL: no DP).",
+        pooled_note,
         table(header, rows),
     ]
     return _section("Table II: federation benefit", blocks, figs, prefix, t2)
