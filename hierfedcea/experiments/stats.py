@@ -31,6 +31,7 @@ __all__ = [
     "mean_ci",
     "paired_wilcoxon",
     "relative_change_pct",
+    "rounds_to_gain",
     "rounds_to_threshold",
 ]
 
@@ -177,6 +178,29 @@ def rounds_to_threshold(
         if math.isfinite(v) and v < threshold
     ]
     return min(below) if below else None
+
+
+def rounds_to_gain(
+    model_rounds: Sequence[int], values: Sequence[float], fraction: float = 0.9
+) -> int | None:
+    """The first model round that achieves ``fraction`` of the run's best improvement.
+
+    With ``v0`` the value of the first model round and ``best`` the smallest value of the
+    run, the first round with ``v0 - v >= fraction (v0 - best)``; None if the run never
+    improves on its first model.  A convergence measure that needs no absolute target.
+    """
+    if not 0.0 < fraction <= 1.0:
+        raise ConfigError(f"fraction must be in (0, 1]. Found {fraction!r}")
+    pairs = sorted(
+        (int(r), float(v)) for r, v in zip(model_rounds, values, strict=True) if math.isfinite(v)
+    )
+    if not pairs:
+        return None
+    first = pairs[0][1]
+    best = min(v for _, v in pairs)
+    if best >= first:
+        return None
+    return next(r for r, v in pairs if first - v >= fraction * (first - best))
 
 
 def days_to_fraction(

@@ -108,3 +108,13 @@ def test_busy_seconds_merges_overlapping_runs():
     ]
     assert busy_seconds(runs) == 120.0
     assert busy_seconds([]) == 0.0
+
+
+def test_rounds_to_gain():
+    from hierfedcea.experiments.stats import rounds_to_gain
+
+    # improvement 0.10 -> 0.05 (gain 0.05); 90 % of it is reached at 0.055
+    rounds, values = [0, 1, 2, 3, 4], [0.10, 0.08, 0.054, 0.05, 0.051]
+    assert rounds_to_gain(rounds, values, 0.9) == 2
+    assert rounds_to_gain(rounds, values, 1.0) == 3
+    assert rounds_to_gain([0, 1], [0.05, 0.06], 0.9) is None  # never better than round 0

@@ -10,7 +10,9 @@ Per method and seed, from the final evaluation (``final.json``, the deployed mod
   (same fleet and weather);
 * rounds to fleet RMSE < threshold: the first model round whose per-round fleet-mean RMSE
   (the ``eval.*`` metrics: each facility evaluates the model it received) is below the
-  threshold; ``None`` (shown "> T") if no model of the run got there.
+  threshold; ``None`` (shown "> T") if no model of the run got there;
+* rounds to 90 % of the gain: the first model round whose per-round fleet-mean RMSE has made
+  90 % of the run's best improvement over the round-0 model (needs no absolute target).
 
 Across seeds: mean and 95 % Student-t interval.  Wilcoxon signed-rank of each method against
 Current-TL on per-facility final RMSE, paired by (seed, facility): the same facility, fleet
@@ -35,7 +37,7 @@ from hierfedcea.experiments.analysis.common import (
     wilcoxon_fields,
 )
 from hierfedcea.experiments.collect import JobOutput, Outputs
-from hierfedcea.experiments.stats import rounds_to_threshold
+from hierfedcea.experiments.stats import rounds_to_gain, rounds_to_threshold
 
 __all__ = ["analyze_table2", "method_metrics"]
 
@@ -51,10 +53,12 @@ def method_metrics(job: JobOutput, threshold: float) -> dict[str, Any]:
     out["epsilon_joint_rdp"] = job.fleet_mean("privacy.epsilon-joint-rdp")
     if job.pooled:
         out["rounds_to_threshold"] = None
+        out["rounds_to_90pct_gain"] = None
         out["evaluated_rounds"] = 0
     else:
         xs, ys = job.curve("rmse_vpd_kpa")
         out["rounds_to_threshold"] = rounds_to_threshold(xs, ys, threshold)
+        out["rounds_to_90pct_gain"] = rounds_to_gain(xs, ys, 0.9)
         out["evaluated_rounds"] = len(xs)
     return out
 
@@ -113,6 +117,9 @@ def analyze_table2(outputs: Outputs, experiment: str = "table2") -> Summary:
             row.update(
                 _rounds_cell([seeds[s]["rounds_to_threshold"] for s in sorted(seeds)], t_rounds)
             )
+            gains = [seeds[s]["rounds_to_90pct_gain"] for s in sorted(seeds)]
+            row["rounds_to_90pct_gain"] = gains
+            row.update(ci_fields("rounds_to_90pct_gain", [g for g in gains if g is not None]))
         else:
             row.update(_rounds_cell([], t_rounds))
         if against in jobs and method != against:

@@ -234,6 +234,9 @@ def _rounds(s: Summaries, paper: Paper) -> list[Claim]:
             v2, why2 = REPRODUCED, "within 25 % of the paper's speed-up (or a lower bound above it)"
         else:
             v2, why2 = DIFFERS, "faster, by less than the paper's factor"
+    hg, fg = h.get("rounds_to_90pct_gain_mean"), f.get("rounds_to_90pct_gain_mean")
+    if _ok(hg) and _ok(fg) and hg > 0:
+        why2 += f"; rounds to 90 % of the run's gain: FedAvg {fg:.0f} vs HierFedCEA {hg:.0f}"
     second = Claim(
         "speedup-vs-fedavg",
         "table2",

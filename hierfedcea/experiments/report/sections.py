@@ -193,6 +193,7 @@ def _table2(
                 ci(r["energy_reduction_pct_mean"], r["energy_reduction_pct_ci95"], 1),
                 "-" if p.get("rounds") is None else str(p["rounds"]),
                 str(r.get("rounds_label", "-")),
+                ci(r.get("rounds_to_90pct_gain_mean"), r.get("rounds_to_90pct_gain_ci95"), 0),
                 ci(r["worst_rmse_vpd_kpa_mean"], r["worst_rmse_vpd_kpa_ci95"]),
                 ci(r.get("median_rmse_vpd_kpa_mean"), r.get("median_rmse_vpd_kpa_ci95")),
                 pvalue(r.get(f"wilcoxon_vs_{against}_p")),
@@ -211,6 +212,7 @@ def _table2(
         "energy red. ours %",
         "rounds paper",
         "rounds ours",
+        "rounds to 90 % gain",
         "worst facility RMSE",
         "median facility RMSE",
         f"Wilcoxon p vs {against}",
@@ -236,7 +238,9 @@ def _table2(
         "the final evaluation). Energy reduction is against Local-Only on the same seed (same "
         "fleet and weather). *Rounds* = first model round whose per-round fleet-mean RMSE is "
         f"below {facts.get('threshold_kpa', 0.1):g} kPa (median over seeds; '> T' if no model "
-        "got there). The Wilcoxon test pairs each facility's final RMSE under the method and "
+        "got there); *rounds to 90 % gain* = first model round that made 90 % of the run's "
+        "best improvement over the round-0 model (mean over seeds). The Wilcoxon test pairs "
+        "each facility's final RMSE under the method and "
         f"under {against} on the same seed ({len(t2['tables']['main'][0].get('seeds', []))} "
         "seeds x all facilities). The last column is the joint epsilon each facility spent "
         "(Local-Only, Centralized and Current-TL: no DP).",
