@@ -22,10 +22,10 @@ variants:
   gaussian20: {attack.kind: gaussian, attack.fraction: 0.2, aggregation.krum-byzantine: 6}
   gaussian30: {attack.kind: gaussian, attack.fraction: 0.3, aggregation.krum-byzantine: 9}
 profiles:
-  full:   # 2 seeds, 50 rounds, 30-day final evaluation, no per-round evaluation (3-hour budget)
+  full:   # 2 seeds, 30 rounds, 30-day final evaluation, no per-round evaluation (3-hour budget)
     seeds: [0, 1]
     overrides:
-      num-server-rounds: 50
+      num-server-rounds: 30
       eval.final-days: 30.0
       eval.round-hours: 0.0
   quick:   # 8 facilities: 2 attackers at 30 %; Krum needs n > 2 f + 2

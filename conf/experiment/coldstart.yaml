@@ -14,6 +14,7 @@ profiles:
   quick:
     overrides:
       coldstart.join-round: 4
-  full:   # the curve is the per-round evaluation; the final evaluation is not used here
+  full:   # 3 seeds; the curve is the per-round evaluation, the final evaluation is not used
+    seeds: [0, 1, 2]
     overrides:
       eval.final-days: 1.0
