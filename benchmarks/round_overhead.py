@@ -49,9 +49,25 @@ def measure_ours(
         )
     if code != 0:
         raise SystemExit(f"our run failed ({code}); see {workdir / 'ours.log'}")
-    ends = [float(r["ended_at"]) for r in read_rounds(workdir / "ours")]
+    rounds_done = read_rounds(workdir / "ours")
+    ends = [float(r["ended_at"]) for r in rounds_done]
     timed = len(ends) - 1 - warmup
-    return {"per_round_s": (ends[-1] - ends[warmup]) / timed, "rounds_timed": timed}
+    kept = rounds_done[warmup + 1 :]
+
+    def mean(values: list[float]) -> float:
+        return sum(values) / len(values) if values else float("nan")
+
+    return {
+        "per_round_s": (ends[-1] - ends[warmup]) / timed,
+        "rounds_timed": timed,
+        # where a round goes: the ServerApp's own phases, and the facilities' compute
+        "configure_s": mean([float(r["timing"].get("configure_s", 0.0)) for r in kept]),
+        "exchange_s": mean([float(r["timing"].get("exchange_s", 0.0)) for r in kept]),
+        "aggregate_s": mean([float(r["timing"].get("aggregate_s", 0.0)) for r in kept]),
+        "client_s_per_message": mean(
+            [float(m.get("client-seconds", 0.0)) for r in kept for m in r["facilities"].values()]
+        ),
+    }
 
 
 def measure_stock(rounds: int, workdir: Path) -> dict[str, float]:
@@ -89,6 +105,11 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="round-overhead-") as tmp:
         work = Path(tmp)
         ours = measure_ours(args.rounds, args.warmup, work, extra)
+        print(
+            "(a) per round: configure {configure_s:.3f} s, exchange {exchange_s:.3f} s, "
+            "aggregate {aggregate_s:.3f} s; facility compute {client_s_per_message:.4f} s "
+            "per message".format(**ours)
+        )
         if args.only_ours:
             print(json.dumps({"hierfedcea_s_per_round": ours["per_round_s"], "overrides": extra}))
             return

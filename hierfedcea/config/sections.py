@@ -189,7 +189,9 @@ class EvalConfig:
     Parameters
     ----------
     round_hours : float
-        Simulated hours of the short closed-loop evaluation each facility runs every round.
+        Simulated hours of the short closed-loop evaluation each facility runs every round
+        (a progress signal, 10-s steps, every zone; default 2 h, so that it costs about a
+        tenth of a facility's round; the experiments' profiles set 6 h). 0: none.
     round_start_day : int
         Day (from the facility's season start) at which the per-round evaluation begins.
     final_days : float
@@ -198,7 +200,7 @@ class EvalConfig:
         Day at which the final evaluation begins.
     """
 
-    round_hours: float = 6.0
+    round_hours: float = 2.0
     round_start_day: int = 10
     final_days: float = 180.0
     final_start_day: int = 10

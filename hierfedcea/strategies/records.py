@@ -7,7 +7,9 @@ and what Flower actually transmits (the deflated object tree of a message's cont
 
 from __future__ import annotations
 
+import io
 from collections.abc import Mapping, Sequence
+from functools import lru_cache
 from typing import Any, Literal, overload
 
 import numpy as np
@@ -33,9 +35,58 @@ __all__ = [
 ]
 
 
+@lru_cache(maxsize=256)
+def _npy_header(dtype: str, shape: tuple[int, ...]) -> bytes:
+    """The ``.npy`` header ``np.save`` writes for a C-ordered array of ``dtype`` and ``shape``."""
+    buffer = io.BytesIO()
+    np.save(buffer, np.zeros(shape, dtype=np.dtype(dtype)), allow_pickle=False)
+    data = buffer.getvalue()
+    return data[: len(data) - int(np.prod(shape, dtype=np.int64)) * np.dtype(dtype).itemsize]
+
+
+def _to_array(value: NDArray[Any]) -> Array:
+    """``flwr.app.Array(value)`` with the same bytes, minus ``np.save``'s per-call cost.
+
+    The ``.npy`` header depends only on dtype and shape, so it is built once per
+    (dtype, shape) by ``np.save`` itself; object arrays (which ``np.save`` would refuse
+    without pickling) go through Flower's own constructor.
+    """
+    arr = np.ascontiguousarray(value)
+    if arr.dtype.hasobject:
+        return Array(arr)
+    dtype, shape = str(arr.dtype), tuple(int(d) for d in arr.shape)
+    return Array(dtype, shape, "numpy.ndarray", _npy_header(dtype, shape) + arr.tobytes())
+
+
+def _from_array(array: Array) -> NDArray[Any]:
+    """``array.numpy()``, without ``np.load``'s header parsing where it can be skipped.
+
+    Skipped when the header is exactly the one ``np.save`` writes for the declared dtype and
+    shape; anything else (another layout, a malformed Array) goes to ``np.load``.
+    """
+    try:
+        dtype, shape = np.dtype(array.dtype), tuple(int(d) for d in array.shape)
+        header = _npy_header(str(dtype), shape) if not dtype.hasobject else None
+    except (TypeError, ValueError):
+        header = None
+    data = array.data
+    if (
+        header is not None
+        and array.stype == "numpy.ndarray"
+        and isinstance(data, bytes)
+        and len(data) == len(header) + int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+        and data.startswith(header)
+    ):
+        return np.frombuffer(data, dtype=dtype, offset=len(header)).reshape(shape).copy()
+    return array.numpy()
+
+
 def arrays_to_record(arrays: Mapping[str, NDArray[Any]]) -> ArrayRecord:
-    """Pack named numpy arrays into an ArrayRecord (keys kept, C-contiguous copies)."""
-    return ArrayRecord({k: Array(np.ascontiguousarray(v)) for k, v in arrays.items()})
+    """Pack named numpy arrays into an ArrayRecord (keys kept, C-contiguous copies).
+
+    The Arrays hold exactly the bytes ``flwr.app.Array(ndarray)`` would (``.npy`` format).
+    """
+    return ArrayRecord({k: _to_array(v) for k, v in arrays.items()})
 
 
 @overload
@@ -62,7 +113,7 @@ def record_to_arrays(
     out: dict[str, NDArray[Any] | None] = {}
     for key in record:
         try:
-            out[key] = record[key].numpy()
+            out[key] = _from_array(record[key])
         except Exception as err:  # a malformed Array from a facility
             if strict:
                 raise ReplyRejectedError(f"array {key!r} cannot be decoded: {err}") from err
