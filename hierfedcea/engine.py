@@ -135,7 +135,8 @@ class MultiplexRunner:
     jobs : sequence of Job
         The jobs; they may differ in strategy, seed and number of rounds.
     round_timeout : float
-        Seconds to wait for a round's replies.
+        Seconds without any reply after which a round (or the final evaluation) goes on
+        without the missing replies; every reply restarts it.
     pull_interval : float
         Seconds between polls for replies.
     checkpoint_every : int
@@ -177,7 +178,7 @@ class MultiplexRunner:
 
     # ------------------------------------------------------------------ exchange
     def exchange(self, messages: Sequence[Message]) -> dict[str, Message]:
-        """Push ``messages`` and pull replies until all arrive or the timeout passes.
+        """Push ``messages`` and pull replies until all arrive or none comes for the timeout.
 
         Messages are pushed in a window of at most :attr:`window` outstanding per node: the
         next one for a node goes out when its previous reply arrives. Flower's simulation
@@ -219,6 +220,8 @@ class MultiplexRunner:
 
         push([m for node in queues for m in take(node, self.window)])
         replies: dict[str, Message] = {}
+        # an inactivity deadline: it moves on with every reply, so a long batch (a final
+        # evaluation of many jobs) is waited for as long as replies keep coming
         deadline = time.monotonic() + self.round_timeout
         while (pending or any(queues.values())) and time.monotonic() < deadline:
             if not pending:  # every outstanding message was refused: push the next ones
@@ -226,6 +229,7 @@ class MultiplexRunner:
                 continue
             refill: list[Message] = []
             for reply in self.grid.pull_messages(list(pending)):
+                deadline = time.monotonic() + self.round_timeout
                 rid = reply.metadata.reply_to_message_id
                 replies[rid] = reply
                 node = pending.pop(rid, None)
@@ -238,7 +242,12 @@ class MultiplexRunner:
             log(WARNING, "the link refused %d messages (to nodes %s)", len(refused), refused[:10])
         missing = len(pending) + sum(len(q) for q in queues.values())
         if missing:
-            log(WARNING, "%d replies missing after %.0f s; going on", missing, self.round_timeout)
+            log(
+                WARNING,
+                "%d replies missing (none for %.0f s); going on",
+                missing,
+                self.round_timeout,
+            )
         return replies
 
     def _active(self, server_round: int) -> list[Job]:

@@ -165,3 +165,31 @@ def test_messages_go_out_in_a_window_per_node_and_results_do_not_depend_on_it(tm
     assert grid.peak == min(window, 4)
     for i, job in enumerate(jobs):
         np.testing.assert_allclose(record_to_arrays(job.arrays)["global/w"], [2.0 * (i + 1)] * 3)
+
+
+class TrickleGrid(InProcessGrid):
+    """Hands back at most one reply per pull while a fake clock advances 1 s per pull."""
+
+    def __init__(self, *args, clock: list[float], **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.clock = clock
+
+    def pull_messages(self, message_ids):
+        self.clock[0] += 1.0
+        return list(super().pull_messages(list(message_ids)[:1]))
+
+
+def test_a_long_batch_is_waited_for_while_replies_keep_coming(tmp_path, monkeypatch):
+    """12 replies 1 s apart with a 3-s timeout: the timeout is for silence, not the batch."""
+    clock = [0.0]
+    monkeypatch.setattr("hierfedcea.engine.time.monotonic", lambda: clock[0])
+    monkeypatch.setattr("hierfedcea.engine.time.sleep", lambda s: None)
+    grid = TrickleGrid(echo_client, num_nodes=3, clock=clock)
+    jobs = [
+        make_job(tmp_path, f"j{i}", i, FedAvg(min_available_nodes=3), rounds=1) for i in range(4)
+    ]
+    MultiplexRunner(grid, jobs, round_timeout=3.0, window=1).run()
+    assert clock[0] > 3.0 * 4  # longer than the timeout, in every round and the final one
+    for job in jobs:
+        assert read_final(tmp_path / job.name)["missing_replies"] == 0
+        assert [r["replies"] for r in read_rounds(tmp_path / job.name)] == [3]

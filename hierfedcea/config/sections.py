@@ -287,7 +287,8 @@ class EngineConfig:
     pull_interval : float
         Seconds between the ServerApp's polls for replies (Flower default 0.1).
     round_timeout : float
-        Seconds to wait for a round's replies before going on without the missing ones.
+        Seconds without any reply after which a round (or the final evaluation) goes on
+        without the missing ones; every reply restarts the wait, so a long batch is not cut.
     checkpoint_every : int
         Save the strategies' state every this many rounds (0: only at the end).
     bytes_every : int

@@ -9,7 +9,8 @@ Pooled baselines run in-process (:func:`hierfedcea.experiments.pooled.run_pooled
 Everything is recorded in ``<output_dir>/manifest.json``, rewritten after every run: each
 job's overrides, directory and status, each run's jobs and wall time, and each experiment's
 rows.  With ``resume`` a job whose configuration is unchanged and whose ``final.json`` exists
-is not run again, so an interrupted reproduction continues where it stopped.
+and is complete (no failure, no final-evaluation reply missing) is not run again, so an
+interrupted reproduction continues where it stopped.
 """
 
 from __future__ import annotations
@@ -135,15 +136,23 @@ def _done(output_dir: Path, entry: dict[str, Any] | None, job: JobSpec) -> bool:
         return False
     if entry.get("overrides") != dict(job.overrides):
         return False
-    return bool((output_dir / str(entry["dir"]) / "final.json").exists())
+    # re-checked, not trusted: a manifest written by an older version may call done what
+    # this one does not (a final evaluation with missing replies)
+    return _job_status(output_dir / str(entry["dir"])) == "done"
 
 
 def _job_status(directory: Path) -> str:
+    """``done``, or why not: no ``final.json``, a failure, or final replies missing."""
     final = directory / "final.json"
     if not final.exists():
         return "missing: no final.json"
-    failed = json.loads(final.read_text(encoding="utf-8")).get("failed")
-    return f"failed: {failed}" if failed else "done"
+    data = json.loads(final.read_text(encoding="utf-8"))
+    if data.get("failed"):
+        return f"failed: {data['failed']}"
+    lost = int(data.get("missing_replies", 0) or 0)
+    if lost:
+        return f"incomplete: {lost} facilities' final-evaluation replies missing"
+    return "done"
 
 
 class _Tail:

@@ -100,3 +100,14 @@ def test_plan_run_summarise_report(tmp_path, one_torch_thread):
     assert all(j.get("reused") for j in again["jobs"].values())
     assert len(read_manifest(tmp_path)["runs"]) == 2
     assert json.loads((tmp_path / "summary" / "run.json").read_text())["jobs"] == len(plan.jobs)
+
+    # a job whose final evaluation lost replies is not done: the next invocation re-runs it
+    entry = again["jobs"]["hierfedcea-seed0"]
+    final_path = tmp_path / entry["dir"] / "final.json"
+    final = json.loads(final_path.read_text())
+    final["missing_replies"] = 2
+    final_path.write_text(json.dumps(final))
+    third = execute(plan, tmp_path, profile="tiny", options=options)
+    assert not third["jobs"]["hierfedcea-seed0"].get("reused")
+    assert third["jobs"]["hierfedcea-seed0"]["status"] == "done"
+    assert all(j.get("reused") for n, j in third["jobs"].items() if n != "hierfedcea-seed0")
