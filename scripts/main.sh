@@ -7,5 +7,5 @@ cd "$(dirname "$0")/.."
 ./scripts/setup.sh
 OUT=${OUT:-$PWD/outputs/main}
 exec .venv/bin/python -m hierfedcea.launch \
-  flwr run . --stream --federation-config "num-supernodes=30" \
+  flwr run . --stream --federation-config "num-supernodes=30 client-resources-num-cpus=1" \
   --run-config "output-dir=\"$OUT\"" "$@"
