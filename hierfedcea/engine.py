@@ -144,7 +144,9 @@ class MultiplexRunner:
     bytes_every : int
         Size every message every this many rounds, and in round 1 and the last.
     window : int
-        Messages outstanding per node at a time (see :meth:`exchange`).
+        Messages outstanding per node at a time (see :meth:`exchange`); 1 under Flower's
+        simulation engine, which may run two messages of one node at once on different
+        workers and keeps only the context that comes back last.
     progress : callable, optional
         ``f(round, max_round, jobs, seconds)`` called after each round (progress display).
     """
@@ -158,7 +160,7 @@ class MultiplexRunner:
         pull_interval: float = 0.01,
         checkpoint_every: int = 10,
         bytes_every: int = 1,
-        window: int = 2,
+        window: int = 1,
         progress: Callable[[int, int, Sequence[Job], float], None] | None = None,
     ) -> None:
         names = [j.name for j in jobs]

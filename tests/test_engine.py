@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Iterable
 
 import numpy as np
@@ -193,3 +194,72 @@ def test_a_long_batch_is_waited_for_while_replies_keep_coming(tmp_path, monkeypa
     for job in jobs:
         assert read_final(tmp_path / job.name)["missing_replies"] == 0
         assert [r["replies"] for r in read_rounds(tmp_path / job.name)] == [3]
+
+
+class SnapshotGrid(InProcessGrid):
+    """Flower's simulation engine in miniature: each outstanding message of a node runs on a
+    *copy* of the node's context taken when it was dispatched, and the node keeps the context
+    that comes back last (here: all outstanding messages of a node are dispatched together
+    and come back in push order)."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.inbox: list[Message] = []
+
+    def push_messages(self, messages):
+        ids = []
+        for m in messages:
+            m.metadata.__dict__["_message_id"] = f"m{len(self.pushed) + len(self.inbox)}"
+            self.inbox.append(m)
+            ids.append(m.metadata.message_id)
+        return ids
+
+    def pull_messages(self, message_ids):
+        batch, self.inbox = self.inbox, []
+        snapshots = {}
+        for m in batch:  # dispatch: every message gets the context as it is now
+            node = m.metadata.dst_node_id
+            snapshots[m.metadata.message_id] = copy.deepcopy(self.contexts[node])
+        for m in batch:
+            context = snapshots[m.metadata.message_id]
+            self.pushed.append(m)
+            self._replies[m.metadata.message_id] = self.client(m, context)
+            self.contexts[m.metadata.dst_node_id] = context  # last writer wins
+        return super().pull_messages(message_ids)
+
+
+def counting_client(msg: Message, context: Context) -> Message:
+    """Counts, per job, the rounds this node has trained in, in ``context.state``."""
+    key = f"job{int(msg.content['config']['job-index'])}"
+    record = context.state.config_records.get(key)
+    count = int(record["rounds"]) + 1 if record is not None else 1
+    context.state[key] = ConfigRecord({"rounds": count})
+    reply = echo_client(msg, context)
+    reply.content["metrics"]["rounds-seen"] = float(count)
+    return reply
+
+
+@pytest.mark.parametrize("window", [1, 2])
+def test_one_message_per_node_in_flight_keeps_every_state_update(tmp_path, window):
+    grid = SnapshotGrid(counting_client, num_nodes=3)
+    jobs = [
+        make_job(tmp_path / str(window), f"j{i}", i, FedAvg(min_available_nodes=3), rounds=3)
+        for i in range(2)
+    ]
+    MultiplexRunner(grid, jobs, window=window).run()
+    seen = [
+        m["rounds-seen"]
+        for job in jobs
+        for m in read_rounds(tmp_path / str(window) / job.name)[-1]["facilities"].values()
+    ]
+    if window == 1:  # the default: nothing lost
+        assert seen == [3.0] * 6
+    else:  # the hazard the default avoids: one job's update overwritten by the other's
+        assert min(seen) < 3.0
+
+
+def test_the_default_window_is_one_message_per_node():
+    from hierfedcea.config import RunConfig
+
+    assert RunConfig().engine.window == 1
+    assert MultiplexRunner(InProcessGrid(echo_client, num_nodes=1), []).window == 1

@@ -295,15 +295,19 @@ class EngineConfig:
         Measure the serialized size of every message every this many rounds (and in round 1
         and the last); sizing a message costs ~0.3 ms (Flower hashes its object tree).
     window : int
-        Messages outstanding per facility at a time when several jobs share a run (the
-        simulation engine delivers one per node per 0.1 s and scans all stored messages).
+        Messages outstanding per facility at a time when several jobs share a run. Keep 1
+        under Flower's simulation engine: it hands a node's outstanding messages to any free
+        Ray worker, each with a copy of the node's ``context``, and stores whichever context
+        comes back last, so two messages of one facility in flight at once lose one job's
+        state update (local tier, privacy ledger). Only a grid that runs a node's messages
+        one after the other (a deployed SuperNode) can use more.
     """
 
     pull_interval: float = 0.01
     round_timeout: float = 600.0
     checkpoint_every: int = 10
     bytes_every: int = 10
-    window: int = 2
+    window: int = 1
 
     def __post_init__(self) -> None:
         require(self.pull_interval > 0, f"pull_interval must be > 0. Found {self.pull_interval!r}")
