@@ -16,6 +16,7 @@ from typing import Any
 
 from hierfedcea.experiments.analysis import ANALYSES
 from hierfedcea.experiments.collect import Outputs
+from hierfedcea.experiments.integrity import StateAudit, audit_job, merge_audits
 from hierfedcea.results import atomic_write_json
 
 __all__ = ["busy_seconds", "read_summaries", "summarize", "write_csv"]
@@ -61,6 +62,7 @@ def summarize(output_dir: Path, summary_dir: Path | None = None, *, echo: bool =
             print(f"summary {name}: {time.perf_counter() - t0:.1f} s", flush=True)
     manifest = outputs.manifest
     runs = manifest.get("runs", {})
+    audit = state_audit(outputs)
     atomic_write_json(
         summary_dir / "run.json",
         {
@@ -83,9 +85,40 @@ def summarize(output_dir: Path, summary_dir: Path | None = None, *, echo: bool =
                 )
                 for e in outputs.experiments
             },
+            "state_audit": audit,
         },
     )
     return summary_dir
+
+
+def state_audit(outputs: Outputs) -> dict[str, Any]:
+    """Lost state updates (:mod:`hierfedcea.experiments.integrity`) per experiment and per run.
+
+    Only the jobs each experiment uses (from the manifest); pooled baselines have no
+    per-round facility state and are skipped.
+    """
+    manifest = outputs.manifest
+    per_job: dict[str, StateAudit] = {}
+    for name, entry in manifest.get("jobs", {}).items():
+        if entry.get("kind") != "federated" or entry.get("status") != "done":
+            continue
+        job = outputs.job(name)
+        per_job[name] = audit_job(job.rounds(), job.final)
+        job.drop_rounds()
+    by_run: dict[str, list[StateAudit]] = {}
+    for name, a in per_job.items():
+        by_run.setdefault(str(manifest["jobs"][name].get("run")), []).append(a)
+    experiments = {
+        e: merge_audits(
+            per_job[r["job"]] for r in manifest["experiments"][e]["rows"] if r["job"] in per_job
+        ).to_dict()
+        for e in outputs.experiments
+    }
+    return {
+        "experiments": experiments,
+        "runs": {run: merge_audits(a).to_dict() for run, a in sorted(by_run.items())},
+        "total": merge_audits(per_job.values()).to_dict(),
+    }
 
 
 def busy_seconds(runs: Iterable[dict[str, Any]]) -> float:

@@ -99,7 +99,11 @@ def test_plan_run_summarise_report(tmp_path, one_torch_thread):
     again = execute(plan, tmp_path, profile="tiny", options=options)
     assert all(j.get("reused") for j in again["jobs"].values())
     assert len(read_manifest(tmp_path)["runs"]) == 2
-    assert json.loads((tmp_path / "summary" / "run.json").read_text())["jobs"] == len(plan.jobs)
+    run_summary = json.loads((tmp_path / "summary" / "run.json").read_text())
+    assert run_summary["jobs"] == len(plan.jobs)
+    # in-process nodes run one message at a time: no state update is lost
+    assert run_summary["state_audit"]["total"]["lost"] == 0
+    assert run_summary["state_audit"]["total"]["facility_rounds"] > 0
 
     # a job whose final evaluation lost replies is not done: the next invocation re-runs it
     entry = again["jobs"]["hierfedcea-seed0"]

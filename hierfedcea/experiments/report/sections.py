@@ -105,7 +105,47 @@ def setup_section(s: Summaries) -> str:
             f"Total: {format_seconds(float(run.get('total_run_seconds', 0.0)))} for "
             f"{run.get('jobs', '?')} jobs.",
         ]
+    lines += _state_audit_lines(run.get("state_audit"))
     return "\n".join(lines)
+
+
+def _state_audit_lines(audit: dict[str, Any] | None) -> list[str]:
+    """The lost-state-update audit (hierfedcea.experiments.integrity) as a paragraph + table."""
+    if not audit:
+        return []
+    total = audit.get("total", {})
+    lines = [
+        "",
+        "State integrity (`hierfedcea.experiments.integrity`): a facility's reply repeats its "
+        "cumulative local-step count when the previous round's update of its `context.state` "
+        "(local tier, privacy ledger) was lost; Flower's simulation engine loses one when two "
+        "messages of one facility are in flight at once (runs made before `engine.window` "
+        "defaulted to 1). "
+        f"Lost: {total.get('lost', 0)} of {total.get('facility_rounds', 0)} facility-rounds "
+        f"in {total.get('jobs_affected', 0)} of {total.get('jobs', 0)} federated jobs; at "
+        f"most {total.get('max_lost_per_facility', 0)} per facility, which is how many rounds "
+        "that facility's reported epsilon leaves out.",
+    ]
+    if total.get("lost", 0):
+        rows = [
+            [
+                name,
+                str(a["jobs"]),
+                str(a["facility_rounds"]),
+                str(a["lost"]),
+                f"{100.0 * a['lost'] / max(1, a['facility_rounds']):.2f}",
+                str(a["max_lost_per_facility"]),
+            ]
+            for name, a in audit.get("runs", {}).items()
+        ]
+        lines += [
+            "",
+            table(
+                ["run", "jobs", "facility-rounds", "lost", "lost %", "max per facility"],
+                rows,
+            ),
+        ]
+    return lines
 
 
 def _section(
