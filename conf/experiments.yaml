@@ -19,6 +19,7 @@ echo: true             # progress: one line per round, a per-job table every 10 
 max_jobs_per_run: 64   # federated jobs multiplexed in one `flwr run`
 pooled_workers: 2      # processes of the pooled baselines (Centralized, Current-TL)
 engine: flwr           # flwr: Flower's simulation engine; inprocess: same ServerApp, no Ray
+rerun: []              # experiments whose jobs run again even if finished, e.g. [table2]
 
 profiles:
   # CI smoke test: everything end to end on a small fleet, in a few minutes.

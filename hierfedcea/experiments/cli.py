@@ -51,8 +51,10 @@ class ExperimentsConfig:
     max_jobs_per_run: int = 64
     pooled_workers: int = 2
     engine: str = "flwr"
+    rerun: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "rerun", tuple(str(e) for e in self.rerun))
         if not self.profile:
             raise ConfigError(f"profile must be a non-empty name. Found {self.profile!r}")
         if not self.output_dir:
@@ -67,6 +69,7 @@ class ExperimentsConfig:
             resume=self.resume,
             echo=self.echo,
             engine=self.engine,
+            rerun=self.rerun,
         )
 
 

@@ -63,6 +63,9 @@ class RunnerOptions:
         ``flwr``: each group is one ``flwr run`` through Flower's simulation engine (Ray);
         ``inprocess``: the same ServerApp code (:func:`hierfedcea.server_app.run_jobs`) over
         :class:`hierfedcea.inprocess.InProcessGrid`, in this process (tests, debugging).
+    rerun : tuple of str
+        Experiments whose jobs run again even if finished (e.g. after an engine fix); the
+        runs that made the old results stay listed in the manifest.
     """
 
     max_jobs_per_run: int = 64
@@ -73,6 +76,7 @@ class RunnerOptions:
     num_cpus_per_client: int = 1
     overlap_pooled: bool = True
     engine: str = "flwr"
+    rerun: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.engine not in ("flwr", "inprocess"):
@@ -202,7 +206,14 @@ def _progress_line(line: str) -> bool:
 class _Manifest:
     """The manifest being written (see the module docstring)."""
 
-    def __init__(self, output_dir: Path, plan: Plan, profile: str, previous: dict[str, Any]):
+    def __init__(
+        self,
+        output_dir: Path,
+        plan: Plan,
+        profile: str,
+        previous: dict[str, Any],
+        forced: set[str] | frozenset[str] = frozenset(),
+    ):
         self.output_dir = output_dir
         self.lock = threading.RLock()
         self.data: dict[str, Any] = {
@@ -223,7 +234,7 @@ class _Manifest:
         old_jobs = previous.get("jobs", {})
         for job in plan.jobs:
             entry = old_jobs.get(job.name)
-            if _done(output_dir, entry, job):
+            if job.name not in forced and _done(output_dir, entry, job):
                 self.data["jobs"][job.name] = dict(entry or {}) | {"reused": True}
             else:
                 self.data["jobs"][job.name] = {
@@ -386,7 +397,14 @@ def execute(
     output_dir = Path(output_dir).resolve()
     output_dir.mkdir(parents=True, exist_ok=True)
     previous = read_manifest(output_dir) if options.resume else {}
-    manifest = _Manifest(output_dir, plan, profile, previous)
+    unknown = sorted(set(options.rerun) - {e.name for e in plan.experiments})
+    if unknown:
+        raise ConfigError(
+            f"rerun names experiments not in the plan: {unknown}; "
+            f"planned: {[e.name for e in plan.experiments]}"
+        )
+    forced = {r.job for e in options.rerun for r in plan.rows_of(e)}
+    manifest = _Manifest(output_dir, plan, profile, previous, forced)
     manifest.write()
     t_start = time.perf_counter()
     federated = manifest.pending([j for j in plan.jobs if j.kind == "federated"])

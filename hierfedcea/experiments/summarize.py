@@ -77,11 +77,15 @@ def summarize(output_dir: Path, summary_dir: Path | None = None, *, echo: bool =
             "jobs_per_experiment": {
                 e: len(manifest["experiments"][e]["rows"]) for e in outputs.experiments
             },
+            # the runs that made the results in use (a superseded run is listed, not counted)
             "experiment_seconds": {
                 e: busy_seconds(
-                    r
-                    for r in runs.values()
-                    if {row["job"] for row in manifest["experiments"][e]["rows"]} & set(r["jobs"])
+                    runs[name]
+                    for name in {
+                        str(manifest["jobs"].get(row["job"], {}).get("run"))
+                        for row in manifest["experiments"][e]["rows"]
+                    }
+                    if name in runs
                 )
                 for e in outputs.experiments
             },

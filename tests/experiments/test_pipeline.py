@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
 
+from hierfedcea.errors import ConfigError
 from hierfedcea.experiments.report import write_report
 from hierfedcea.experiments.runner import RunnerOptions, execute, read_manifest
 from hierfedcea.experiments.spec import plan_jobs, spec_from_mapping
@@ -115,3 +117,16 @@ def test_plan_run_summarise_report(tmp_path, one_torch_thread):
     assert not third["jobs"]["hierfedcea-seed0"].get("reused")
     assert third["jobs"]["hierfedcea-seed0"]["status"] == "done"
     assert all(j.get("reused") for n, j in third["jobs"].items() if n != "hierfedcea-seed0")
+
+    # rerun: an experiment's jobs run again on request, the others are reused
+    fourth = execute(
+        plan, tmp_path, profile="tiny", options=dataclasses.replace(options, rerun=("coldstart",))
+    )
+    assert {n for n, j in fourth["jobs"].items() if not j.get("reused")} == {
+        "hierfedcea-seed0-coldstart",
+        "local-seed0-coldstart",
+    }
+    with pytest.raises(ConfigError, match="table9"):
+        execute(
+            plan, tmp_path, profile="tiny", options=dataclasses.replace(options, rerun=("table9",))
+        )

@@ -105,6 +105,17 @@ def setup_section(s: Summaries) -> str:
             f"Total: {format_seconds(float(run.get('total_run_seconds', 0.0)))} for "
             f"{run.get('jobs', '?')} jobs.",
         ]
+        per_experiment = run.get("experiment_seconds", {})
+        if per_experiment:
+            lines += [
+                "",
+                "Per experiment (busy time of the runs that made the results in use; shared "
+                "jobs count for each experiment that uses them): "
+                + "; ".join(
+                    f"{name} {format_seconds(float(sec))}" for name, sec in per_experiment.items()
+                )
+                + ".",
+            ]
     lines += _state_audit_lines(run.get("state_audit"))
     return "\n".join(lines)
 
