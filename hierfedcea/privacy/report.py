@@ -12,7 +12,8 @@ It calibrates the configuration for the planned run (as a facility would), then 
 
 1. the noise multipliers z_t and clip norms C_t of every noised tier and the joint z;
 2. the epsilons after the planned rounds, joint first, RDP and PLD, beside the targets;
-3. epsilon against rounds (table) and, with ``--plot``, the same as a PNG.
+3. epsilon against rounds (table) and, with ``--plot``, the same as a PNG (with
+   ``--utility``, a second panel: the measured RMSE of VPD against the joint epsilon).
 
 The utility column (RMSE of VPD against epsilon = infinity) needs federated runs: the
 privacy-utility sweep of ``hierfedcea-experiments`` measures it, and ``--utility`` reads its
@@ -122,16 +123,48 @@ def report_dict(
     }
 
 
+def _plot_utility(ax: Any, utility: Sequence[dict[str, Any]]) -> None:
+    """RMSE of VPD against the joint epsilon spent (RDP), eps = inf as a horizontal line."""
+    finite = sorted(
+        (r for r in utility if not r.get("no_dp") and r.get("epsilon_joint_rdp") is not None),
+        key=lambda r: float(r["epsilon_joint_rdp"]),
+    )
+    xs = [float(r["epsilon_joint_rdp"]) for r in finite]
+    ys = [float(r["rmse_vpd_kpa"]) for r in finite]
+    errs = [float(r.get("rmse_vpd_kpa_ci95") or 0.0) for r in finite]
+    ax.errorbar(xs, ys, yerr=errs, fmt="o-", color="black", capsize=3, label="DP-SGD")
+    for r in utility:
+        if r.get("no_dp"):
+            ax.axhline(float(r["rmse_vpd_kpa"]), color="tab:green", ls="--", label="eps = inf")
+    ax.set_xscale("log")
+    ax.set_xlabel("joint epsilon spent (RDP)")
+    ax.set_ylabel("final fleet-mean RMSE of VPD (kPa)")
+    ax.set_title("utility cost (measured)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+
+
 def plot_curve(
-    curve: Sequence[PrivacySpend], path: str | Path, targets: dict[str, float | None]
+    curve: Sequence[PrivacySpend],
+    path: str | Path,
+    targets: dict[str, float | None],
+    utility: Sequence[dict[str, Any]] | None = None,
 ) -> None:
-    """Plot epsilon against rounds (joint bold, tiers thin; RDP solid, PLD dashed) to PNG."""
+    """Plot epsilon against rounds (joint bold, tiers thin; RDP solid, PLD dashed) to PNG.
+
+    With ``utility`` (rows of a privacy-sweep summary) a second panel shows the measured
+    RMSE of VPD against the joint epsilon spent, beside the no-DP run.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7.0, 4.2), dpi=110)
+    if utility:
+        fig, (ax, ax_u) = plt.subplots(1, 2, figsize=(12.0, 4.2), dpi=110)
+        _plot_utility(ax_u, utility)
+    else:
+        fig, ax = plt.subplots(figsize=(7.0, 4.2), dpi=110)
     rounds = [s.rounds for s in curve]
     colors = {JOINT: "black", "global": "tab:blue", "cluster": "tab:orange", "local": "tab:green"}
     for i, (name, _) in enumerate(curve[-1].rows()):
@@ -261,7 +294,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     curve = epsilon_curve(plan, rounds)
     _print(plan, curve, utility)
     if args.plot is not None:
-        plot_curve(curve, args.plot, _targets(plan))
+        plot_curve(curve, args.plot, _targets(plan), utility)
         print(f"plot: {args.plot}")
     if args.json is not None:
         args.json.write_text(json.dumps(report_dict(plan, curve, utility), indent=2))

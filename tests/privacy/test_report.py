@@ -86,3 +86,55 @@ def test_main_refuses_bad_input() -> None:
         main(["mode=none"])
     with pytest.raises(SystemExit):
         main(["delta=2"])
+
+
+def test_utility_rows_go_into_the_table_the_json_and_a_second_panel(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rows = [
+        {
+            "method": "hierfedcea",
+            "target_epsilon_joint": 8.0,
+            "no_dp": False,
+            "epsilon_joint_rdp": 7.98,
+            "epsilon_joint_pld": 6.3,
+            "rmse_vpd_kpa": 0.0712,
+            "rmse_vpd_kpa_ci95": 0.004,
+            "delta_vs_inf_pct": 1.5,
+        },
+        {
+            "method": "hierfedcea",
+            "target_epsilon_joint": 2.0,
+            "no_dp": False,
+            "epsilon_joint_rdp": 2.0,
+            "epsilon_joint_pld": 1.2,
+            "rmse_vpd_kpa": 0.0731,
+            "rmse_vpd_kpa_ci95": None,
+            "delta_vs_inf_pct": 4.2,
+        },
+        {
+            "method": "hierfedcea",
+            "target_epsilon_joint": None,
+            "no_dp": True,
+            "epsilon_joint_rdp": None,
+            "epsilon_joint_pld": None,
+            "rmse_vpd_kpa": 0.0701,
+            "rmse_vpd_kpa_ci95": 0.003,
+            "delta_vs_inf_pct": 0.0,
+        },
+    ]
+    summary = tmp_path / "privacy.json"
+    summary.write_text(json.dumps({"tables": {"utility": rows}}))
+    one, two = tmp_path / "one.png", tmp_path / "two.png"
+    assert main(["--rounds", "4", "--plot", str(one)]) == 0
+    out_json = tmp_path / "r.json"
+    args = ["--rounds", "4", "--plot", str(two), "--utility", str(summary), "--json", str(out_json)]
+    assert main(args) == 0
+    text = capsys.readouterr().out
+    assert "+4.20 %" in text
+    assert json.loads(out_json.read_text())["utility"] == rows
+
+    from PIL import Image
+
+    # the utility panel makes the figure wider than the epsilon curve alone
+    assert Image.open(two).size[0] > Image.open(one).size[0]
