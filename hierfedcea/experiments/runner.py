@@ -64,7 +64,8 @@ class RunnerOptions:
         ``inprocess``: the same ServerApp code (:func:`hierfedcea.server_app.run_jobs`) over
         :class:`hierfedcea.inprocess.InProcessGrid`, in this process (tests, debugging).
     rerun : tuple of str
-        Experiments whose jobs run again even if finished (e.g. after an engine fix); the
+        Experiments whose jobs run again even if finished (e.g. after an engine fix):
+        ``"table2"`` (all its jobs) or ``"table2:federated"`` (only its federated ones); the
         runs that made the old results stay listed in the manifest.
     """
 
@@ -143,6 +144,22 @@ def _done(output_dir: Path, entry: dict[str, Any] | None, job: JobSpec) -> bool:
     # re-checked, not trusted: a manifest written by an older version may call done what
     # this one does not (a final evaluation with missing replies)
     return _job_status(output_dir / str(entry["dir"])) == "done"
+
+
+def _forced_jobs(plan: Plan, rerun: Sequence[str]) -> set[str]:
+    """Jobs named by ``rerun``: ``<experiment>`` (all its jobs) or ``<experiment>:<kind>``."""
+    kinds = {j.name: j.kind for j in plan.jobs}
+    names = {e.name for e in plan.experiments}
+    forced: set[str] = set()
+    for item in rerun:
+        experiment, _, kind = item.partition(":")
+        if experiment not in names or kind not in ("", "federated", "pooled"):
+            raise ConfigError(
+                "rerun entries are <experiment> or <experiment>:federated|pooled with an "
+                f"experiment of the plan {sorted(names)}. Found {item!r}"
+            )
+        forced |= {r.job for r in plan.rows_of(experiment) if not kind or kinds.get(r.job) == kind}
+    return forced
 
 
 def _job_status(directory: Path) -> str:
@@ -397,13 +414,7 @@ def execute(
     output_dir = Path(output_dir).resolve()
     output_dir.mkdir(parents=True, exist_ok=True)
     previous = read_manifest(output_dir) if options.resume else {}
-    unknown = sorted(set(options.rerun) - {e.name for e in plan.experiments})
-    if unknown:
-        raise ConfigError(
-            f"rerun names experiments not in the plan: {unknown}; "
-            f"planned: {[e.name for e in plan.experiments]}"
-        )
-    forced = {r.job for e in options.rerun for r in plan.rows_of(e)}
+    forced = _forced_jobs(plan, options.rerun)
     manifest = _Manifest(output_dir, plan, profile, previous, forced)
     manifest.write()
     t_start = time.perf_counter()

@@ -126,6 +126,16 @@ def test_plan_run_summarise_report(tmp_path, one_torch_thread):
         "hierfedcea-seed0-coldstart",
         "local-seed0-coldstart",
     }
+    fifth = execute(
+        plan,
+        tmp_path,
+        profile="tiny",
+        options=dataclasses.replace(options, rerun=("table2:pooled",)),
+    )
+    assert {n for n, j in fifth["jobs"].items() if not j.get("reused")} == {
+        "centralized-seed0",
+        "current-tl-seed0",
+    }
     with pytest.raises(ConfigError, match="table9"):
         execute(
             plan, tmp_path, profile="tiny", options=dataclasses.replace(options, rerun=("table9",))
