@@ -135,3 +135,27 @@ def test_byzantine_and_ablation_verdicts():
 )
 def test_an_experiment_without_summary_has_no_claims(missing):
     assert all(c.experiment != missing for c in evaluate_claims({}, PAPER))
+
+
+def test_coldstart_cell_reads_well_when_only_some_seeds_reach_it():
+    methods = {
+        "hierfedcea": {"days_median": None, "days_label": "2/3 seeds", "last_day_observed": 59.0},
+        "fedavg": {"days_median": 12.0, "days_label": "12", "last_day_observed": 59.0},
+    }
+    c = claims({"coldstart": {"facts": {"methods": methods}}})
+    assert c["coldstart-hierfedcea"].ours == "reached in 2/3 seeds"
+    assert c["coldstart-fedavg"].ours == "12 days"
+
+
+def test_a_lower_bound_is_not_reproduced_when_some_seed_beats_it():
+    methods = {
+        "local": {
+            "days_median": None,
+            "days_label": "2/3 seeds",
+            "days_to_fraction": [6.0, 0.0, None],
+            "last_day_observed": 59.0,
+        }
+    }
+    c = claims({"coldstart": {"facts": {"methods": methods}}})
+    assert c["coldstart-local"].verdict == "not reproduced"
+    assert "0 days" in c["coldstart-local"].why

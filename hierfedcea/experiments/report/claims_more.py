@@ -139,6 +139,11 @@ def _privacy(s: Summaries, paper: Paper) -> list[Claim]:
     return out
 
 
+def _days_cell(label: str) -> str:
+    """``"12 days"``, ``"> 59 days"``, or ``"reached in 2/3 seeds"`` (no median then)."""
+    return f"reached in {label}" if "seeds" in label else f"{label} days"
+
+
 def _coldstart(s: Summaries, paper: Paper) -> list[Claim]:
     methods = s.get("coldstart", {}).get("facts", {}).get("methods", {})
     ref = paper["coldstart"]
@@ -149,8 +154,14 @@ def _coldstart(s: Summaries, paper: Paper) -> list[Claim]:
             continue
         median, last = row.get("days_median"), row.get("last_day_observed", 0.0)
         lower_bound = method == "local" and ref.get("local_is_lower_bound")
+        seen = [float(d) for d in row.get("days_to_fraction", []) if d is not None]
         if lower_bound:
-            if median is None and last >= days:
+            if seen and min(seen) < days:
+                verdict, why = (
+                    NOT_REPRODUCED,
+                    (f"reached in {min(seen):g} days in some seed, sooner than the paper's bound"),
+                )
+            elif median is None and last >= days:
                 verdict, why = REPRODUCED, f"not reached within {last:g} days"
             elif median is not None and median >= days:
                 verdict, why = REPRODUCED, "at least the paper's bound"
@@ -172,7 +183,7 @@ def _coldstart(s: Summaries, paper: Paper) -> list[Claim]:
                 f"{days}{'+' if lower_bound else ''} days",
                 ref["cite"],
                 f"{days}{'+' if lower_bound else ''} days",
-                f"{row.get('days_label')} days",
+                _days_cell(str(row.get("days_label"))),
                 verdict,
                 why,
             )
