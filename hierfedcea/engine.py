@@ -186,7 +186,9 @@ class MultiplexRunner:
         next one for a node goes out when its previous reply arrives. Flower's simulation
         engine hands each node one message per 0.1 s tick anyway, and its in-memory link
         scans every stored message for every node on every tick, so pushing all jobs'
-        messages at once (1050 for 35 jobs of 30 facilities) only burns a core in that scan.
+        messages at once (1050 for 35 jobs of 30 facilities) only burns a core in that scan;
+        and two messages of one node in flight can be run at once on two workers, each with a
+        copy of the node's context, so one job's state update is lost: keep the window at 1.
         Replies are pulled at ``pull_interval``, less often while many are pending.
 
         Pushing sets each message's ``metadata.message_id``; a message the link refuses
