@@ -6,8 +6,9 @@ What is accounted
     every local step is a Poisson-subsampled Gaussian mechanism at rate ``q = B / n`` on the
     facility's records; a round of E steps is E such steps.
 ``"facility"`` mode (Algorithm 1 lines 11-12)
-    every round a facility takes part in is one Gaussian mechanism on its clipped update;
-    with ``participation_rate`` p < 1 every server round is a p-subsampled Gaussian.
+    every round a facility takes part in is one Gaussian mechanism on its clipped update.
+    No amplification by sampling facilities is claimed: the server, who would do the
+    sampling, sees who takes part.
 
 Per tier and joint
 ------------------
@@ -68,8 +69,10 @@ __all__ = [
     "Epsilon",
     "PrivacySpend",
     "account",
+    "account_composed",
     "dp_event",
     "epsilon",
+    "privacy_profile",
     "round_sampling_rate",
 ]
 
@@ -199,6 +202,84 @@ def epsilon(
     if not (math.isfinite(noise_multiplier) and noise_multiplier >= 0):
         raise ConfigError(f"noise multiplier must be finite and >= 0. Found {noise_multiplier!r}")
     return _epsilon(float(noise_multiplier), check_segments(segments), float(delta), accountant)
+
+
+@lru_cache(maxsize=1024)
+def _epsilon_composed(
+    mechanisms: tuple[tuple[float, Segments], ...], delta: float, accountant: str
+) -> float:
+    mechanisms = tuple((z, segs) for z, segs in mechanisms if segs)
+    if len(mechanisms) <= 1:
+        return _epsilon(*(mechanisms[0] if mechanisms else (1.0, ())), delta, accountant)
+    if any(z == 0.0 for z, _ in mechanisms):
+        return math.inf
+    if accountant == "rdp":
+        rdp = np.zeros(len(RDP_ORDERS))
+        for z, segs in mechanisms:
+            for q, steps in segs:
+                rdp = rdp + steps * _rdp_step(q, z)
+        return float(rdp_lib.compute_epsilon(RDP_ORDERS, rdp, delta)[0])
+    plds = [_pld_composed(q, z, steps) for z, segs in mechanisms for q, steps in segs]
+    pld = plds[0]
+    for other in plds[1:]:
+        pld = pld.compose(other)
+    return float(pld.get_epsilon_for_delta(delta))
+
+
+def account_composed(
+    ledgers: Sequence[PrivacyLedger],
+    *,
+    delta: float,
+    accountants: Sequence[str] = ACCOUNTANTS,
+    sampling_rate_grid: float = 0.0,
+) -> dict[str, float]:
+    """Epsilon of the composition of several ledgers' joint mechanisms: ``{accountant: eps}``.
+
+    What one facility has spent over several jobs that trained on the same data (e.g. the
+    multiplexed jobs of one run): the joint mechanism of each ledger (its z_joint over its
+    segments), composed with dp-accounting (RDP: sum of the RDP curves; PLD: convolution).
+
+    Raises
+    ------
+    ConfigError
+        If the ledgers protect different units (``"sample"`` and ``"facility"``).
+    """
+    modes = {ledger.mode for ledger in ledgers}
+    if len(modes) > 1:
+        raise ConfigError(
+            f"ledgers of different privacy units cannot be composed. Found modes {sorted(modes)}"
+        )
+    unknown = [a for a in accountants if a not in ACCOUNTANTS]
+    if unknown:
+        raise ConfigError(f"accountants must be among {ACCOUNTANTS}. Found {unknown!r}")
+    if not 0.0 < delta < 1.0:
+        raise ConfigError(f"delta must be in (0, 1). Found {delta!r}")
+    mechanisms = tuple(
+        (
+            float(ledger.noise.joint_noise_multiplier),
+            tuple((round_sampling_rate(q, sampling_rate_grid), s) for q, s in ledger.segments),
+        )
+        for ledger in ledgers
+    )
+    return {a: _epsilon_composed(mechanisms, float(delta), a) for a in accountants}
+
+
+def privacy_profile(
+    noise_multiplier: float,
+    sampling_rate: float,
+    steps: int,
+    epsilons: Sequence[float] | np.ndarray,
+) -> np.ndarray:
+    """delta(epsilon) of ``steps`` q-subsampled Gaussian steps of multiplier z (PLD, pessimistic).
+
+    Every (epsilon, delta(epsilon)) pair holds for the mechanism; together they are its
+    hypothesis-testing trade-off (f-DP), e.g. the bound on a membership test's power.
+    """
+    if not (math.isfinite(noise_multiplier) and noise_multiplier > 0):
+        raise ConfigError(f"noise multiplier must be finite and > 0. Found {noise_multiplier!r}")
+    check_segments([(sampling_rate, steps)])
+    pld = _pld_composed(float(sampling_rate), float(noise_multiplier), int(steps))
+    return np.asarray(pld.get_delta_for_epsilon(np.asarray(epsilons, dtype=float)), dtype=float)
 
 
 # ---------------------------------------------------------------------------- reports

@@ -60,13 +60,14 @@ def noised_tiers(config: PrivacyConfig, tiers_present: Iterable[str | Tier]) -> 
 
     ``"sample"``: the shared tiers present, plus the local tier if ``local_tier ==
     "noised"``.  ``"facility"``: the shared tiers present (the local tier is never released).
+    ``"clip-only"``: the tiers ``"sample"`` would noise (clipped, with zero noise).
     ``"none"``: none.
     """
     present = {Tier.parse(t).value for t in tiers_present}
     if config.mode == "none":
         return ()
     wanted = [Tier.GLOBAL.value, Tier.CLUSTER.value]
-    if config.mode == "sample" and config.local_tier == "noised":
+    if config.per_example and config.local_tier == "noised":
         wanted.append(Tier.LOCAL.value)
     return tuple(t for t in wanted if t in present)
 
@@ -157,10 +158,10 @@ class PrivacyPlan:
     noise : TierNoise or None
         Clip norms and noise multipliers of the noised tiers; None when nothing is noised.
     sampling_rate : float
-        Planned rate per step: q = B / n (``"sample"``) or the participation rate
-        (``"facility"``); 1.0 for ``"none"``.
+        Planned rate per step: q = B / n (``"sample"``, ``"clip-only"``), 1.0 otherwise.
     steps_per_round : int
-        Mechanism steps per round: E (``"sample"``), 1 (``"facility"``).
+        Mechanism steps per round: the private steps a round takes (``"sample"``: E, or
+        2E for Per-FedAvg), 1 (``"facility"``).
     rounds : int
         Planned rounds T.
     """
@@ -176,24 +177,50 @@ class PrivacyPlan:
         """The config's mode."""
         return self.config.mode
 
+    @property
+    def accounted(self) -> bool:
+        """True if this plan's releases are accounted (``sample`` or ``facility`` with tiers)."""
+        return self.noise is not None and self.config.accounted
+
     def new_ledger(self) -> PrivacyLedger:
         """An empty ledger for one facility under this plan."""
-        if self.noise is None or self.mode == "none":
+        if not self.accounted:
             raise ConfigError(f"nothing is accounted in mode {self.mode!r}")
+        assert self.noise is not None
         return PrivacyLedger(self.mode, self.noise)
 
-    def open_ledger(self, ledger: PrivacyLedger | None, *, server_round: int = 0) -> PrivacyLedger:
-        """Check a facility's ledger before a round (a new one if None).
+    def open_ledger(
+        self,
+        ledger: PrivacyLedger | None,
+        *,
+        server_round: int = 0,
+        sampling_rate: float | None = None,
+    ) -> PrivacyLedger:
+        """Check a facility's ledger before a round (a new one if None); count missed rounds.
+
+        A facility takes part in every round of its job from its first one on (full
+        participation), so a ledger whose last round is more than one behind ``server_round``
+        lost the record of a release (e.g. a lost ``context.state`` update) or missed a
+        message; either way the missing rounds are counted as releases
+        (:meth:`close_gaps`), which can only overstate epsilon.
+
+        Parameters
+        ----------
+        ledger : PrivacyLedger or None
+            The facility's ledger so far.
+        server_round : int
+            The round about to be trained (0: unknown, no gap check).
+        sampling_rate : float, optional
+            This round's sampling rate q; missed rounds are counted at the larger of q and
+            the planned rate.
 
         Raises
         ------
         ConfigError
-            If it belongs to another plan, is closed (the facility made its last release),
-            or, at participation < 1 in ``"facility"`` mode, ``server_round`` does not follow
-            the ledger's last round (every server round must be counted).
+            If it belongs to another plan or is closed (the facility made its last release).
         """
         if ledger is None:
-            ledger = self.new_ledger()
+            return self.new_ledger()
         if ledger.mode != self.mode or ledger.noise != self.noise:
             raise ConfigError(
                 f"ledger ({ledger.mode}, {ledger.noise}) does not match the privacy plan "
@@ -204,31 +231,37 @@ class PrivacyPlan:
                 "this facility's ledger is closed: its local tier was trained after its last "
                 "release, so it may not release again"
             )
-        if self._sampled_rounds and server_round <= ledger.last_round:
-            raise ConfigError(
-                "facility-level DP with participation_rate < 1 counts every server round: pass "
-                f"server_round > {ledger.last_round}. Found server_round={server_round!r}"
-            )
-        return ledger
+        return self.close_gaps(ledger, through_round=server_round - 1, sampling_rate=sampling_rate)
 
-    @property
-    def _sampled_rounds(self) -> bool:
-        return self.mode == "facility" and self.config.participation_rate < 1.0
+    def close_gaps(
+        self, ledger: PrivacyLedger, *, through_round: int, sampling_rate: float | None = None
+    ) -> PrivacyLedger:
+        """Count every round after the ledger's last one up to ``through_round`` as released.
+
+        Conservative accounting of a gap in the facility's own round sequence: each missing
+        round is counted as a full round (``steps_per_round`` mechanisms at the larger of
+        ``sampling_rate`` and the planned rate; epsilon grows with both).  A ledger with no
+        round yet, or no known last round, has no gap.
+        """
+        missing = through_round - ledger.last_round
+        if ledger.rounds == 0 or ledger.last_round <= 0 or missing <= 0:
+            return ledger
+        rate = max(self.sampling_rate, sampling_rate or 0.0)
+        return ledger.record_missed(
+            rate, missing * self.steps_per_round, rounds=missing, server_round=through_round
+        )
 
     def record_round(
         self, ledger: PrivacyLedger, *, sampling_rate: float, steps: int, server_round: int = 0
     ) -> PrivacyLedger:
         """The ledger after one release.
 
-        ``"sample"``: ``steps`` DP-SGD steps at ``sampling_rate``; ``"facility"``: one round,
-        or at participation p < 1 every server round since the last record.
+        ``"sample"``: ``steps`` DP-SGD steps at ``sampling_rate``; ``"facility"``: one
+        Gaussian mechanism (the round's clipped, noised update).
         """
         if self.mode == "sample":
             return ledger.record(sampling_rate, steps, server_round=server_round)
-        if not self._sampled_rounds:
-            return ledger.record(1.0, 1, server_round=server_round)
-        rounds = server_round - ledger.last_round
-        return ledger.record(self.config.participation_rate, rounds, server_round=server_round)
+        return ledger.record(1.0, 1, server_round=server_round)
 
     def spend(
         self, ledger: PrivacyLedger, accountants: Sequence[str] = ACCOUNTANTS
@@ -276,7 +309,8 @@ def plan_privacy(
     batch_size : int
         Expected batch size B (Poisson sampling).
     steps_per_round : int
-        Local steps E per round.
+        Private steps per round (``"sample"``): E, or what the method really takes (2E for
+        Per-FedAvg's two gradient steps per local step).
     num_facilities : int, optional
         ``"facility"``: if given, delta < 1 / num_facilities is checked.
     """
@@ -292,6 +326,13 @@ def plan_privacy(
     names = noised_tiers(config, present)
     if config.mode == "none" or not names:
         return PrivacyPlan(config, None, 1.0, steps_per_round, rounds)
+    if config.mode == "clip-only":  # clipped, not noised, not accounted
+        clip_fields = [_TIER_FIELDS[t][0] for t in names]
+        noise = TierNoise(
+            names, tuple(getattr(config, f) for f in clip_fields), (0.0,) * len(names)
+        )
+        rate = min(1.0, batch_size / num_examples) if num_examples else 1.0
+        return PrivacyPlan(config, noise, rate, steps_per_round, rounds)
     if config.mode == "sample":
         if num_examples is None:
             raise ConfigError("sample-level DP needs num_examples (n) to set q = B / n")
@@ -300,7 +341,7 @@ def plan_privacy(
     else:
         if num_facilities is not None:
             config.check_delta(num_facilities)
-        rate, steps = config.participation_rate, 1
+        rate, steps = 1.0, 1
     total = rounds * steps
 
     def cal(target: float) -> float:
@@ -350,8 +391,8 @@ def resolve_plan(
             f"privacy must be a PrivacyPlan, PrivacyConfig or None. Found {privacy!r}"
         )
     names = noised_tiers(privacy, tier_map.tiers_present)
-    if privacy.mode == "none" or not names:
-        return PrivacyPlan(privacy, None, 1.0, 1, 1)
+    if privacy.mode in ("none", "clip-only") or not names:
+        return plan_privacy(privacy, names, rounds=1)
     fields = {"global": "noise_global", "cluster": "noise_cluster", "local": "noise_local"}
     zs = [getattr(privacy, fields[t]) for t in names]
     if privacy.target_epsilon_joint is not None or any(z is None for z in zs):

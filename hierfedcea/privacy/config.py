@@ -19,6 +19,20 @@ Modes
     per record; each tier's round update is clipped to ``C_t`` (L2) and noised with
     ``N(0, z_t^2 C_t^2 I)`` before it leaves the facility.  Neighbouring: one facility's
     whole data replaced by none (its update replaced by zero, sensitivity ``C_t``).
+``"clip-only"``
+    Per-example clipping exactly as in ``"sample"`` mode (same tiers, same ``C_t``, same
+    Poisson batches and divisor) but **no noise**: a baseline that separates what clipping
+    does to learning from what the noise does.  It is not private: nothing is accounted and
+    no epsilon is reported.
+
+Where the randomness comes from
+-------------------------------
+DP noise and Poisson sampling are drawn from a secret of the facility that the server never
+sees: the operating system's entropy (``secure_rng=True``, the default: every draw from the
+OS CSPRNG; ``False``: a generator seeded from OS entropy once per round).  Only
+``reproducible_noise=True`` derives them from the run's seed, facility and round, for
+simulation studies that must be bit-reproducible; then **epsilon assumes the seed is secret,
+and a server that knows the run seed can remove the noise** (it sets all three).
 
 The local tier
 --------------
@@ -50,14 +64,31 @@ from hierfedcea.errors import ConfigError
 
 __all__ = [
     "ACCOUNTANTS",
+    "ACCOUNTED_MODES",
     "LOCAL_TIER_HANDLING",
+    "PER_EXAMPLE_MODES",
     "PRIVACY_MODES",
+    "REPRODUCIBLE_NOISE_WARNING",
+    "SEND_METRICS_WARNING",
     "PrivacyConfig",
     "TierNoise",
 ]
 
 #: Privacy modes (see the module docstring).
-PRIVACY_MODES: tuple[str, ...] = ("none", "sample", "facility")
+PRIVACY_MODES: tuple[str, ...] = ("none", "sample", "facility", "clip-only")
+#: Modes whose releases are accounted (an epsilon is reported).
+ACCOUNTED_MODES: tuple[str, ...] = ("sample", "facility")
+#: Modes that run per-example clipping (DP-SGD) during local training.
+PER_EXAMPLE_MODES: tuple[str, ...] = ("sample", "clip-only")
+#: What a run that opts into reproducible noise prints wherever its epsilon appears.
+REPRODUCIBLE_NOISE_WARNING = (
+    "epsilon assumes the seed is secret; a server that knows the run seed can remove the noise"
+)
+#: What a run that sends its monitoring metrics to the server prints.
+SEND_METRICS_WARNING = (
+    "monitoring metrics (train-loss, eval.*) are sent to the server un-noised: they are "
+    "outside the privacy guarantee"
+)
 #: How the local tier is handled in ``"sample"`` mode.
 LOCAL_TIER_HANDLING: tuple[str, ...] = ("noised", "frozen", "after_release")
 #: dp-accounting accountants: Renyi DP and privacy loss distributions.
@@ -90,8 +121,9 @@ class PrivacyConfig:
 
     Parameters
     ----------
-    mode : {"none", "sample", "facility"}
-        Which guarantee (see the module docstring).  Default ``"sample"`` (DP-SGD).
+    mode : {"none", "sample", "facility", "clip-only"}
+        Which guarantee (see the module docstring).  Default ``"sample"`` (DP-SGD);
+        ``"clip-only"`` is the non-private clipping baseline.
     delta : float
         Target delta, in (0, 1); must also be below 1/n where n is the number of privacy
         units (records of a facility in ``"sample"`` mode, facilities in ``"facility"``
@@ -122,13 +154,21 @@ class PrivacyConfig:
     local_tier : {"noised", "frozen", "after_release"}
         Local-tier handling in ``"sample"`` mode (see the module docstring).
     secure_rng : bool
-        Draw Poisson sampling and noise from the operating system's CSPRNG instead of a
-        seeded ``torch.Generator`` (see :mod:`hierfedcea.privacy.noise`).  Default False.
-    participation_rate : float
-        ``"facility"`` mode: rate p in (0, 1] at which a facility is Poisson-sampled into a
-        round.  1 (default) accounts every round it takes part in as one Gaussian mechanism;
-        p < 1 accounts every server round as a p-subsampled Gaussian, which holds only
-        against parties that cannot see who took part (not the server).
+        How the facility's secret randomness is drawn: True (default), every Poisson and
+        noise draw from the operating system's CSPRNG (:class:`~hierfedcea.privacy.noise.
+        SecureRandom`); False, a ``torch.Generator`` seeded from OS entropy for each local
+        round (secret, faster, not cryptographically strong).  Ignored when
+        ``reproducible_noise`` is True.
+    reproducible_noise : bool
+        Derive noise and sampling from the run's seed, facility index and round (a seeded
+        ``torch.Generator``) so that simulation studies are bit-reproducible.  Default
+        False.  The server knows all three, so it can regenerate and subtract the noise:
+        every report of such a run carries :data:`REPRODUCIBLE_NOISE_WARNING`.
+    send_metrics : bool
+        Send the un-noised monitoring metrics (training loss, closed-loop evaluation) in the
+        replies to the server.  Default False: the facility writes them to its own store,
+        which only a simulation harness on the same machine reads.  True puts them outside
+        the guarantee (:data:`SEND_METRICS_WARNING`).
     sampling_rate_grid : float
         Relative grid step r >= 0 for the accountant's cache: a sampling rate q is rounded
         *up* to the next point of the geometric grid (1 + r)^k, a valid (conservative)
@@ -150,8 +190,9 @@ class PrivacyConfig:
     joint_split: tuple[float, ...] = (1.0, 1.0, 1.0)
     accountant: str = "rdp"
     local_tier: str = "noised"
-    secure_rng: bool = False
-    participation_rate: float = 1.0
+    secure_rng: bool = True
+    reproducible_noise: bool = False
+    send_metrics: bool = False
     sampling_rate_grid: float = 0.0
 
     def __post_init__(self) -> None:
@@ -199,12 +240,9 @@ class PrivacyConfig:
                 f"joint_split must give the shared tiers a share > 0. Found {self.joint_split!r}"
             )
         object.__setattr__(self, "joint_split", tuple(float(w) for w in split))
-        if not isinstance(self.secure_rng, bool):
-            raise ConfigError(f"secure_rng must be a bool. Found {self.secure_rng!r}")
-        if not 0.0 < self.participation_rate <= 1.0:
-            raise ConfigError(
-                f"participation_rate must be in (0, 1]. Found {self.participation_rate!r}"
-            )
+        for name in ("secure_rng", "reproducible_noise", "send_metrics"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{name} must be a bool. Found {getattr(self, name)!r}")
         if not (math.isfinite(self.sampling_rate_grid) and 0.0 <= self.sampling_rate_grid < 1.0):
             raise ConfigError(
                 f"sampling_rate_grid must be in [0, 1). Found {self.sampling_rate_grid!r}"
@@ -214,6 +252,32 @@ class PrivacyConfig:
     def enabled(self) -> bool:
         """True unless ``mode == "none"``."""
         return self.mode != "none"
+
+    @property
+    def accounted(self) -> bool:
+        """True if releases are accounted and an epsilon is reported (``sample``, ``facility``)."""
+        return self.mode in ACCOUNTED_MODES
+
+    @property
+    def per_example(self) -> bool:
+        """True if local training clips per example (``sample``, ``clip-only``)."""
+        return self.mode in PER_EXAMPLE_MODES
+
+    @property
+    def secret_noise(self) -> bool:
+        """True if DP noise and sampling come from the facility's own secret (OS entropy)."""
+        return self.accounted and not self.reproducible_noise
+
+    def notes(self) -> tuple[str, ...]:
+        """Warnings every report of a run under this setting must carry (may be empty)."""
+        out = []
+        if self.accounted and self.reproducible_noise:
+            out.append(REPRODUCIBLE_NOISE_WARNING)
+        if self.send_metrics and self.enabled:
+            out.append(SEND_METRICS_WARNING)
+        if self.mode == "clip-only":
+            out.append("clip-only: per-example clipping without noise is not private")
+        return tuple(out)
 
     def check_delta(self, num_units: int) -> None:
         """Refuse a delta that is not below ``1 / num_units``.

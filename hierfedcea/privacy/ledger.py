@@ -9,7 +9,7 @@ The ledger is the only privacy state a facility keeps between rounds (Flower's
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from hierfedcea.errors import ConfigError
@@ -50,11 +50,14 @@ class PrivacyLedger:
         ``(sampling rate, steps)`` run-length merged: local steps in ``"sample"`` mode,
         rounds in ``"facility"`` mode.
     rounds : int
-        Releases (rounds) recorded.
+        Releases (rounds) recorded, including ``missed_rounds``.
     last_round : int
-        Server round of the last record (used to count rounds at p < 1), 0 if unknown.
+        Highest server round recorded (a gap after it is detected and counted), 0 if unknown.
     closed : bool
         True once the facility has made its last release (``after_release`` local tier).
+    missed_rounds : int
+        Rounds missing from the facility's own round sequence (a lost state update or a
+        missed message), counted conservatively as full releases.
     """
 
     mode: str
@@ -63,6 +66,7 @@ class PrivacyLedger:
     rounds: int = 0
     last_round: int = 0
     closed: bool = False
+    missed_rounds: int = 0
 
     def __post_init__(self) -> None:
         if self.mode not in ("sample", "facility"):
@@ -82,6 +86,19 @@ class PrivacyLedger:
         ConfigError
             If the ledger is closed (the facility's last release was made).
         """
+        return self._add(sampling_rate, steps, rounds=1, missed=0, server_round=server_round)
+
+    def record_missed(
+        self, sampling_rate: float, steps: int, *, rounds: int, server_round: int
+    ) -> PrivacyLedger:
+        """Return the ledger with ``rounds`` missed rounds counted as ``steps`` mechanisms."""
+        return self._add(
+            sampling_rate, steps, rounds=rounds, missed=rounds, server_round=server_round
+        )
+
+    def _add(
+        self, sampling_rate: float, steps: int, *, rounds: int, missed: int, server_round: int
+    ) -> PrivacyLedger:
         if self.closed:
             raise ConfigError(
                 "this facility's ledger is closed (its local tier was trained after its last "
@@ -93,15 +110,17 @@ class PrivacyLedger:
                 segs[-1] = (q, segs[-1][1] + n)
             else:
                 segs.append((q, n))
-        return PrivacyLedger(
-            self.mode, self.noise, tuple(segs), self.rounds + 1, server_round, self.closed
+        return replace(
+            self,
+            segments=tuple(segs),
+            rounds=self.rounds + rounds,
+            last_round=max(self.last_round, int(server_round)),
+            missed_rounds=self.missed_rounds + missed,
         )
 
     def close(self) -> PrivacyLedger:
         """Return the ledger marked as having made its last release."""
-        return PrivacyLedger(
-            self.mode, self.noise, self.segments, self.rounds, self.last_round, True
-        )
+        return replace(self, closed=True)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly form (for Flower's ``context.state`` or results files)."""
@@ -112,6 +131,7 @@ class PrivacyLedger:
             "rounds": self.rounds,
             "last_round": self.last_round,
             "closed": self.closed,
+            "missed_rounds": self.missed_rounds,
         }
 
     @classmethod
@@ -124,4 +144,5 @@ class PrivacyLedger:
             int(data["rounds"]),
             int(data["last_round"]),
             bool(data["closed"]),
+            int(data.get("missed_rounds", 0)),
         )

@@ -3,9 +3,11 @@
 Two sources implement :class:`RandomSource`:
 
 :class:`TorchRandom`
-    a seeded :class:`torch.Generator` (CPU: Mersenne Twister).  Reproducible, for
-    experiments; *not* cryptographically secure: an adversary who learns the seed or enough
-    raw outputs can predict the noise and subtract it.
+    a :class:`torch.Generator` (CPU: Mersenne Twister), either seeded by the caller
+    (reproducible noise, for simulation studies: whoever knows the seed can predict the noise
+    and subtract it) or seeded from 64 bits of OS entropy (:func:`secret_generator`, the
+    ``secure_rng=False`` secret source: nobody knows the seed, but Mersenne Twister is not a
+    cryptographic generator).
 :class:`SecureRandom`
     the operating system's CSPRNG (``os.urandom``; on Linux the kernel's ChaCha20-based
     ``getrandom``).  Opacus's own ``secure_mode`` needs ``torchcsprng`` (its ``PrivacyEngine``
@@ -34,6 +36,7 @@ from __future__ import annotations
 
 import math
 import os
+import secrets
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -47,6 +50,7 @@ __all__ = [
     "TorchRandom",
     "make_random_source",
     "poisson_indices",
+    "secret_generator",
 ]
 
 _TWO_PI = 2.0 * math.pi
@@ -124,16 +128,22 @@ class SecureRandom:
         return torch.from_numpy(out.astype(np.float32))
 
 
+def secret_generator() -> torch.Generator:
+    """A ``torch.Generator`` seeded with 64 bits of OS entropy (``secrets``): secret, not stored."""
+    return torch.Generator().manual_seed(secrets.randbits(64))
+
+
 def make_random_source(*, secure: bool, generator: torch.Generator | None) -> RandomSource:
     """Return the source a privacy setting asks for.
 
     Parameters
     ----------
     secure : bool
-        ``PrivacyConfig.secure_rng``.
+        ``PrivacyConfig.secure_rng``: with no ``generator``, draw everything from the OS
+        CSPRNG (:class:`SecureRandom`) rather than from a generator seeded from OS entropy.
     generator : torch.Generator or None
-        Seeded generator for the non-secure source; ``None`` builds one seeded from OS
-        entropy (not reproducible).
+        A seeded generator (reproducible noise: whoever knows its seed knows the noise);
+        ``None``: a secret source from OS entropy, as ``secure`` says.
 
     Raises
     ------
@@ -141,17 +151,14 @@ def make_random_source(*, secure: bool, generator: torch.Generator | None) -> Ra
         If ``secure`` and a generator is given: a seeded generator would defeat the CSPRNG
         (Opacus refuses the same combination).
     """
-    if secure:
-        if generator is not None:
+    if generator is not None:
+        if secure:
             raise ConfigError(
                 "secure_rng=True draws from the OS CSPRNG and cannot be seeded; "
                 f"do not pass a generator. Found {generator!r}"
             )
-        return SecureRandom()
-    if generator is None:
-        generator = torch.Generator()
-        generator.seed()
-    return TorchRandom(generator)
+        return TorchRandom(generator)
+    return SecureRandom() if secure else TorchRandom(secret_generator())
 
 
 def poisson_indices(source: RandomSource, num_records: int, rate: float) -> torch.Tensor:

@@ -11,7 +11,15 @@ the shared tiers (FedProx; the local tier has no reference) and takes an SGD ste
     tiered DP-SGD (:class:`~hierfedcea.privacy.dpsgd.TieredDPSGD`) on Poisson batches of
     rate q = B / n.  The proximal gradient is added *after* clipping and noise: it depends
     only on theta and theta_ref, not on the data, so it is post-processing (Algorithm 1
-    clips it with the data gradient, which only costs signal).
+    clips it with the data gradient, which only costs signal);
+``"clip-only"``
+    the same step with every noise multiplier 0: per-example clipping, no noise, no ledger.
+
+Randomness: without a ``generator``, sampling and noise come from the facility's secret
+(OS entropy: the CSPRNG with ``secure_rng``, else a generator seeded from OS entropy), so
+nobody who knows the run's configuration can predict them.  A seeded ``generator`` gives
+reproducible noise; for an accounted (DP) setting it is accepted only if the privacy config
+opts in with ``reproducible_noise=True``, because whoever knows that seed can remove the noise.
 
 Batches are Poisson samples of expected size B in every mode by default (divisor B), so a
 private and a non-private run differ only by clipping and noise; ``sampling="uniform"``
@@ -107,8 +115,10 @@ class LocalTrainer:
             raise ConfigError(f"sampling must be 'poisson' or 'uniform'. Found {sampling!r}")
         self.plan = resolve_plan(privacy, tier_map)
         self.mode = self.plan.mode if self.plan is not None else "none"
-        if self.mode == "sample" and sampling != "poisson":
-            raise ConfigError(f"record-level DP needs Poisson sampling. Found {sampling!r}")
+        if self.mode in ("sample", "clip-only") and sampling != "poisson":
+            raise ConfigError(
+                f"per-example clipping (DP-SGD) needs Poisson sampling. Found {sampling!r}"
+            )
         if any(a not in ACCOUNTANTS for a in accountants):
             raise ConfigError(f"accountants must be among {ACCOUNTANTS}. Found {accountants!r}")
         self.model, self.tier_map = model, tier_map
@@ -116,7 +126,7 @@ class LocalTrainer:
         self.sampling, self.loss_fn, self.accountants = sampling, loss_fn, tuple(accountants)
         noise = self.plan.noise if self.plan is not None else None
         self.dp: TieredDPSGD | None = None
-        if self.mode == "sample" and noise is not None:
+        if self.mode in ("sample", "clip-only") and noise is not None:
             self.dp = TieredDPSGD(model, tier_map, noise, loss_fn=loss_fn)
             self.names = list(self.dp.names)
         else:
@@ -236,13 +246,22 @@ class LocalTrainer:
             tiers).  Default: the model's parameters at the start of the call.  In
             ``"facility"`` mode it is also the reference the update is measured from.
         generator : torch.Generator, optional
-            Seeded source of sampling and noise (must be None with ``secure_rng``).
+            Seeded source of sampling and noise: reproducible noise.  None (default): the
+            facility's secret (OS entropy).  Refused for an accounted setting unless its
+            config sets ``reproducible_noise=True``.
         ledger : PrivacyLedger, optional
             The facility's ledger so far (DP modes); a new one if None.
         account_spend : bool
             Compute the epsilons over the updated ledger.
         server_round : int
-            Server round number; needed in ``"facility"`` mode with participation < 1.
+            Server round number (0: unknown).  Rounds missing between the ledger's last
+            round and this one are counted as releases (:meth:`PrivacyPlan.open_ledger`).
+
+        Raises
+        ------
+        ConfigError
+            On bad data, a ledger of another plan or a closed one, or a seeded generator for
+            a DP setting that did not opt into reproducible noise.
         """
         if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
             raise ConfigError(f"steps must be an int >= 0. Found {steps!r}")
@@ -254,16 +273,28 @@ class LocalTrainer:
         if n == 0:
             raise ConfigError("no training examples (n = 0)")
         plan = self.plan
-        if plan is not None and plan.noise is not None:
-            ledger = plan.open_ledger(ledger, server_round=server_round)
+        accounted = plan is not None and plan.accounted
+        reproducible = plan is not None and plan.config.reproducible_noise
+        if accounted and generator is not None and not reproducible:
+            raise ConfigError(
+                "a seeded generator makes the DP noise reproducible by whoever knows its seed; "
+                "pass generator=None (the facility's secret) or opt in with "
+                f"reproducible_noise=True. Found generator={generator!r}"
+            )
+        q = min(1.0, self.batch_size / n)
+        if accounted:
+            assert plan is not None
+            ledger = plan.open_ledger(ledger, server_round=server_round, sampling_rate=q)
         else:
             ledger = None
         if self.mode == "sample" and plan is not None:
             plan.config.check_delta(n)
-        secure = bool(plan is not None and plan.config.secure_rng)
+        # the CSPRNG for what is accounted; clip-only and plain training need no secret
+        secure = bool(
+            accounted and plan is not None and plan.config.secure_rng and not reproducible
+        )
         source = make_random_source(secure=secure, generator=generator)
         gen = generator if generator is not None else getattr(source, "generator", None)
-        q = min(1.0, self.batch_size / n)
         divisor = q * n
         ref = self.reference(prox_ref)
         loss_total = torch.zeros((), dtype=dtype)
@@ -278,7 +309,7 @@ class LocalTrainer:
             norms = self._release(ref, source)
         seen = sum(sizes)
         spend = None
-        if ledger is not None and plan is not None:
+        if ledger is not None and plan is not None:  # an accounted setting
             ledger = plan.record_round(
                 ledger, sampling_rate=q, steps=steps, server_round=server_round
             )

@@ -56,10 +56,7 @@ def personalize_local_tier(
     dtype = params[0].dtype
     x, y = as_matrix(X, dtype, "X"), as_matrix(Y, dtype, "Y")
     n = int(x.shape[0])
-    gen = generator if generator is not None else torch.Generator()
-    if generator is None:
-        gen.seed()
-    source = make_random_source(secure=False, generator=gen)
+    source = make_random_source(secure=False, generator=generator)  # None: OS-entropy seeded
     q = min(1.0, trainer.batch_size / n)
     sizes_p = [p.numel() for p in params]
     loss_total, sizes = 0.0, []

@@ -20,6 +20,12 @@ def test_defaults_are_the_papers_tier_targets() -> None:
     assert cfg.local_tier == "noised"
     assert cfg.enabled
     assert not PrivacyConfig(mode="none").enabled
+    # secret noise by default: every draw from the OS CSPRNG, nothing derived from the seed
+    assert cfg.secure_rng
+    assert not cfg.reproducible_noise
+    assert cfg.secret_noise
+    assert not cfg.send_metrics
+    assert cfg.notes() == ()
 
 
 @pytest.mark.parametrize(
@@ -37,8 +43,8 @@ def test_defaults_are_the_papers_tier_targets() -> None:
         ({"clip_global": 0.0}, "0.0"),
         ({"clip_cluster": -2.0}, "-2.0"),
         ({"clip_local": math.inf}, "inf"),
-        ({"participation_rate": 0.0}, "0.0"),
-        ({"participation_rate": 1.5}, "1.5"),
+        ({"reproducible_noise": 1}, "1"),
+        ({"send_metrics": "no"}, "'no'"),
         ({"mode": "user"}, "'user'"),
         ({"local_tier": "ignored"}, "'ignored'"),
         ({"accountant": "prv"}, "'prv'"),

@@ -97,32 +97,46 @@ def test_models_with_buffers_are_refused() -> None:
         TieredDPSGD(model, tmap, TierNoise(("global",), (1.0,), (1.0,)))
 
 
-def test_per_example_tier_norms_after_clipping_are_at_most_c_t() -> None:
+class _NoNoise:
+    """A RandomSource whose Gaussian draws are 0: privatize's output is then its clipped sum."""
+
+    secure = False
+
+    def uniform(self, n: int) -> torch.Tensor:
+        return torch.rand(n, dtype=torch.float64)
+
+    def normal(self, n: int) -> torch.Tensor:
+        return torch.zeros(n)
+
+
+def test_privatize_output_norms_per_tier_are_at_most_c_t() -> None:
+    """The real output of ``privatize`` (noise term 0): each example's tier t moves <= C_t."""
     model = PIDMLP(torch.Generator().manual_seed(2))
     dp = TieredDPSGD(model, PAPER_TIER_MAP, TIERS3)
     x, y = _data(256, seed=2)
     x = x * 5.0  # large gradients: most examples are clipped in every tier
     grads, _ = dp.per_sample(x, y, mse_per_example)
-    factors = dp.clip_factors(grads)
-    clipped = grads * factors.index_select(1, dp.coord_group)
+    source = _NoNoise()
+    outputs = torch.stack([dp.privatize(grads[i : i + 1], source, 1.0) for i in range(len(x))])
+    batch = dp.privatize(grads, source, 64.0)
     for g, tier in enumerate(TIERS3.tiers):
         cols = dp.coord_group == g
-        before = grads[:, cols].norm(dim=1)
-        after = clipped[:, cols].norm(dim=1)
         c = TIERS3.clip_norm(tier)
-        assert bool((after <= c).all())
+        before = grads[:, cols].norm(dim=1)
+        after = outputs[:, cols].norm(dim=1)
+        assert bool((after <= c).all()), (tier, float(after.max()), c)
         assert bool((before > c).any())  # the test exercises clipping
         small = before <= c
         # examples under the bound are untouched up to Opacus's 1e-6 stabiliser
         torch.testing.assert_close(
             after[small], before[small], rtol=2 * CLIP_STABILIZER / c, atol=0
         )
-        torch.testing.assert_close(
-            after[~small],
-            torch.full_like(after[~small], c),
-            rtol=CLIP_STABILIZER / c + 1e-6,
-            atol=0,
-        )
+        # a clipped example keeps its direction: its output is a positive multiple of it
+        cos = (outputs[:, cols] * grads[:, cols]).sum(dim=1) / (after * before)
+        torch.testing.assert_close(cos, torch.ones_like(cos), rtol=1e-5, atol=0)
+        # a batch's tier moves by at most |b| C_t / B (its output is the sum / B)
+        assert float(batch[cols].norm()) <= len(x) * c / 64.0
+        torch.testing.assert_close(batch[cols], outputs[:, cols].sum(dim=0) / 64.0)
 
 
 def test_zero_noise_and_unreachable_clip_give_the_plain_gradient() -> None:

@@ -53,6 +53,7 @@ def test_dp_with_zero_noise_and_unreachable_clip_equals_plain_sgd(
         noise_global=0.0,
         noise_cluster=0.0,
         noise_local=0.0,
+        reproducible_noise=True,  # the same seeded batches as the plain run
     )
     dp_model, plain_model = _model(dtype=dtype), _model(dtype=dtype)
     dp = LocalTrainer(dp_model, PAPER_TIER_MAP, privacy=cfg)
@@ -78,7 +79,7 @@ def test_frozen_local_tier_does_not_change() -> None:
     model = _model()
     cfg = PrivacyConfig(local_tier="frozen", noise_global=1.0, noise_cluster=1.0)
     before = state_arrays(model)
-    result = LocalTrainer(model, PAPER_TIER_MAP, privacy=cfg).train(X, Y, generator=_gen())
+    result = LocalTrainer(model, PAPER_TIER_MAP, privacy=cfg).train(X, Y)
     after = state_arrays(model)
     for name in LOCAL:
         np.testing.assert_array_equal(after[name], before[name])
@@ -92,13 +93,13 @@ def test_noised_local_tier_is_trained_and_counted() -> None:
     model = _model()
     cfg = PrivacyConfig(noise_global=1.0, noise_cluster=1.0, noise_local=2.0)
     before = state_arrays(model)
-    result = LocalTrainer(model, PAPER_TIER_MAP, privacy=cfg).train(X, Y, generator=_gen())
+    result = LocalTrainer(model, PAPER_TIER_MAP, privacy=cfg).train(X, Y)
     assert not np.array_equal(state_arrays(model)["out_d.bias"], before["out_d.bias"])
     assert result.spend is not None
     assert [name for name, _ in result.spend.rows()] == ["joint", "global", "cluster", "local"]
     assert result.spend.joint.noise_multiplier == pytest.approx((2.0 + 2.0**-2) ** -0.5)
     frozen = PrivacyConfig(noise_global=1.0, noise_cluster=1.0, local_tier="frozen")
-    r_frozen = LocalTrainer(_model(), PAPER_TIER_MAP, privacy=frozen).train(X, Y, generator=_gen())
+    r_frozen = LocalTrainer(_model(), PAPER_TIER_MAP, privacy=frozen).train(X, Y)
     assert r_frozen.spend is not None
     assert result.spend.joint.rdp > r_frozen.spend.joint.rdp  # type: ignore[operator]
 
@@ -111,7 +112,7 @@ def test_after_release_trains_local_only_at_the_end_and_closes_the_ledger() -> N
     before = state_arrays(model)
     ledger = None
     for _ in range(3):
-        ledger = trainer.train(X, Y, generator=_gen(), ledger=ledger).ledger
+        ledger = trainer.train(X, Y, ledger=ledger).ledger
     mid = state_arrays(model)
     np.testing.assert_array_equal(mid["out_d.bias"], before["out_d.bias"])
     final = trainer.personalize(X, Y, steps=20, generator=_gen(), ledger=ledger)
@@ -123,7 +124,7 @@ def test_after_release_trains_local_only_at_the_end_and_closes_the_ledger() -> N
     assert final.ledger.closed
     assert final.ledger.steps == ledger.steps  # type: ignore[union-attr]
     with pytest.raises(ConfigError, match="closed"):
-        trainer.train(X, Y, generator=_gen(), ledger=final.ledger)
+        trainer.train(X, Y, ledger=final.ledger)
     noised = LocalTrainer(
         _model(),
         PAPER_TIER_MAP,
@@ -145,7 +146,7 @@ def test_proximal_gradient_is_mu_times_theta_minus_ref() -> None:
         ref = {n: v + offset.normal(size=v.shape) for n, v in theta.items()}
         lr, mu = 0.1, 0.5
         trainer = LocalTrainer(model, PAPER_TIER_MAP, privacy=privacy, lr=lr, prox_mu=mu)
-        trainer.train(X.astype(np.float64), Y, steps=1, prox_ref=ref, generator=_gen())
+        trainer.train(X.astype(np.float64), Y, steps=1, prox_ref=ref)  # sampling is irrelevant
         after = {n: p.detach().numpy() for n, p in model.named_parameters()}
         for name in SHARED:
             expected = theta[name] - lr * mu * (theta[name] - ref[name])
@@ -160,7 +161,12 @@ def test_measured_noise_std_of_a_training_step() -> None:
     model = _model(dtype=torch.float64)
     Y = _exact_outputs(model, X)
     cfg = PrivacyConfig(
-        clip_global=0.5, clip_cluster=2.0, noise_global=1.5, noise_cluster=0.7, local_tier="frozen"
+        clip_global=0.5,
+        clip_cluster=2.0,
+        noise_global=1.5,
+        noise_cluster=0.7,
+        local_tier="frozen",
+        reproducible_noise=True,  # a deterministic statistical test (false-alarm rate 1e-6)
     )
     lr, b = 0.5, 64
     trainer = LocalTrainer(model, PAPER_TIER_MAP, privacy=cfg, lr=lr, prox_mu=0.0, batch_size=b)
@@ -187,7 +193,7 @@ def test_facility_mode_clips_and_noises_the_round_update() -> None:
     )
     trainer = LocalTrainer(model, PAPER_TIER_MAP, privacy=cfg, lr=0.5)
     start = state_arrays(model)
-    result = trainer.train(X, Y, steps=5, generator=_gen())
+    result = trainer.train(X, Y, steps=5)
     after = state_arrays(model)
     for tier in ("global", "cluster"):
         delta = np.concatenate([(after[n] - start[n]).ravel() for n in PAPER_TIER_MAP.names(tier)])
@@ -196,28 +202,29 @@ def test_facility_mode_clips_and_noises_the_round_update() -> None:
     assert not np.array_equal(after["out_d.bias"], start["out_d.bias"])  # local trained, kept
     assert result.ledger is not None
     assert result.ledger.segments == ((1.0, 1),)
-    sampled = PrivacyConfig(
-        mode="facility", noise_global=5.0, noise_cluster=5.0, participation_rate=0.5
-    )
-    t2 = LocalTrainer(_model(), PAPER_TIER_MAP, privacy=sampled)
-    untouched = state_arrays(t2.model)
-    with pytest.raises(ConfigError, match="server_round"):
-        t2.train(X, Y, generator=_gen())
-    for name, value in state_arrays(t2.model).items():  # refused before any step
-        np.testing.assert_array_equal(value, untouched[name])
-    r2 = t2.train(X, Y, generator=_gen(), server_round=3)
-    assert r2.ledger is not None
-    assert r2.ledger.segments == ((0.5, 3),)
 
 
-def test_secure_rng_trains_and_refuses_a_seed() -> None:
+def test_secure_rng_trains_and_a_seed_needs_the_reproducible_opt_in() -> None:
     X, Y = _data()
     cfg = PrivacyConfig(secure_rng=True, noise_global=1.0, noise_cluster=1.0, noise_local=1.0)
     trainer = LocalTrainer(_model(), PAPER_TIER_MAP, privacy=cfg)
     result = trainer.train(X, Y)
     assert result.steps == 5
-    with pytest.raises(ConfigError, match="cannot be seeded"):
+    with pytest.raises(ConfigError, match="reproducible_noise=True"):
         trainer.train(X, Y, generator=_gen())
+    # the one switch: reproducible noise replaces the secret source, whatever secure_rng says
+    seeded = PrivacyConfig(
+        secure_rng=True,
+        reproducible_noise=True,
+        noise_global=1.0,
+        noise_cluster=1.0,
+        noise_local=1.0,
+    )
+    a, b = _model(), _model()
+    for model in (a, b):
+        LocalTrainer(model, PAPER_TIER_MAP, privacy=seeded).train(X, Y, generator=_gen())
+    for (name, pa), (_, pb) in zip(a.named_parameters(), b.named_parameters(), strict=True):
+        torch.testing.assert_close(pa, pb, rtol=0, atol=0, msg=name)
 
 
 @pytest.mark.parametrize(
@@ -256,7 +263,7 @@ def test_bad_settings_are_refused() -> None:
             model,
             PAPER_TIER_MAP,
             privacy=PrivacyConfig(delta=0.02, noise_global=1.0, noise_cluster=1.0, noise_local=1.0),
-        ).train(X, Y, generator=_gen())
+        ).train(X, Y)
     with pytest.raises(ConfigError, match="prox_ref"):
         LocalTrainer(model, PAPER_TIER_MAP).train(X, Y, prox_ref={"phys.weight": np.zeros((3, 5))})
 
@@ -267,15 +274,15 @@ def test_ledger_must_match_the_plan() -> None:
         PrivacyConfig(local_tier="frozen"), PAPER_TIER_MAP, rounds=10, num_examples=N
     )
     trainer = LocalTrainer(_model(), PAPER_TIER_MAP, privacy=plan)
-    ledger = trainer.train(X, Y, generator=_gen()).ledger
+    ledger = trainer.train(X, Y).ledger
     other = LocalTrainer(
         _model(),
         PAPER_TIER_MAP,
         privacy=PrivacyConfig(local_tier="frozen", noise_global=1.0, noise_cluster=1.0),
     )
     with pytest.raises(ConfigError, match="does not match"):
-        other.train(X, Y, generator=_gen(), ledger=ledger)
-    ledger2 = trainer.train(X, Y, generator=_gen(), ledger=ledger).ledger
+        other.train(X, Y, ledger=ledger)
+    ledger2 = trainer.train(X, Y, ledger=ledger).ledger
     assert ledger2 is not None
     assert ledger2.rounds == 2
     assert ledger2.segments == ((64 / N, 10),)
@@ -301,9 +308,9 @@ def test_local_train_reuses_one_trainer_per_model() -> None:
     X, Y = _data()
     model = _model()
     cfg = PrivacyConfig(noise_global=1.0, noise_cluster=1.0, noise_local=1.0)
-    local_train(model, X, Y, tier_map=PAPER_TIER_MAP, privacy=cfg, generator=_gen())
+    local_train(model, X, Y, tier_map=PAPER_TIER_MAP, privacy=cfg)
     hooks = sum(len(m._forward_hooks) for m in model.modules())
-    result = local_train(model, X, Y, tier_map=PAPER_TIER_MAP, privacy=cfg, generator=_gen())
+    result = local_train(model, X, Y, tier_map=PAPER_TIER_MAP, privacy=cfg)
     assert sum(len(m._forward_hooks) for m in model.modules()) == hooks
     assert result.steps == 5
     assert 0 < result.examples_seen < 5 * N
@@ -332,6 +339,6 @@ def test_drop_in_model_with_its_own_tier_map() -> None:
     before = mse(model, X, Y)
     ledger = None
     for _ in range(20):
-        ledger = trainer.train(X, Y, generator=_gen(), ledger=ledger, account_spend=False).ledger
+        ledger = trainer.train(X, Y, ledger=ledger, account_spend=False).ledger
     assert np.isfinite(mse(model, X, Y))
     assert mse(model, X, Y) != before
