@@ -16,7 +16,7 @@ from __future__ import annotations
 import time
 import traceback
 from collections import deque
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from logging import ERROR, WARNING
 from pathlib import Path
@@ -30,7 +30,7 @@ from flwr.supercore import log
 from hierfedcea.results import JobRecorder, fleet_summary
 from hierfedcea.strategies.records import config_str, content_bytes, metrics_to_dict
 
-__all__ = ["Checkpointable", "Job", "MultiplexRunner", "ReportingStrategy"]
+__all__ = ["Checkpointable", "Job", "MultiplexRunner", "ReportingStrategy", "merge_observed"]
 
 
 #: Metrics a facility's reply carries about the model it *received* (evaluated before training).
@@ -79,6 +79,11 @@ class Job:
     active_nodes : callable, optional
         ``f(round) -> set of node ids`` allowed to receive this job's messages that round
         (e.g. a facility that joins late); None: all nodes.
+    observations : callable, optional
+        ``f(round, kind) -> {facility id: metrics}``: what the facilities observed and kept
+        out of their replies (``kind`` ``"train"`` or ``"evaluate"``), merged into the
+        recorded per-facility metrics (:func:`merge_observed`); a simulation harness reads
+        them from the facilities' stores. None: the replies' metrics only.
     """
 
     name: str
@@ -90,6 +95,7 @@ class Job:
     train_config: dict[str, Any] = field(default_factory=dict)
     evaluate_config: dict[str, Any] = field(default_factory=dict)
     active_nodes: Callable[[int], set[int] | None] | None = None
+    observations: Callable[[int, str], Mapping[str, Mapping[str, float]]] | None = None
     arrays: ArrayRecord = field(init=False)
     failed: str | None = field(default=None, init=False)
     start_round: int = field(default=1, init=False)
@@ -123,6 +129,28 @@ def _metrics_of(reply: Message) -> dict[str, float]:
     for record in reply.content.metric_records.values():
         out.update(metrics_to_dict(record))
     return out
+
+
+def merge_observed(
+    per_facility: Mapping[str, Mapping[str, float]],
+    observed: Mapping[str, Mapping[str, float]],
+) -> dict[str, dict[str, float]]:
+    """Per-facility metrics of the replies completed by what the facilities observed.
+
+    Only facilities that replied are kept (a facility whose reply was lost is not recorded,
+    as before); a metric in both keeps the reply's value.
+    """
+    return {fid: {**observed.get(fid, {}), **m} for fid, m in per_facility.items()}
+
+
+def _observed(job: Job, server_round: int, kind: str) -> Mapping[str, Mapping[str, float]]:
+    if job.observations is None:
+        return {}
+    try:
+        return job.observations(server_round, kind)
+    except OSError as err:  # monitoring must not end a run
+        log(WARNING, "job %s: facility observations unreadable (%s)", job.name, err)
+        return {}
 
 
 class MultiplexRunner:
@@ -324,7 +352,10 @@ class MultiplexRunner:
         replies: list[Message],
         elapsed: float,
     ) -> None:
-        per_facility = {_facility_of(r): _metrics_of(r) for r in replies}
+        per_facility = merge_observed(
+            {_facility_of(r): _metrics_of(r) for r in replies},
+            _observed(job, server_round, "train"),
+        )
         sized = server_round in (1, job.num_rounds) or server_round % self.bytes_every == 0
         node_facility = {r.metadata.src_node_id: _facility_of(r) for r in replies}
         bytes_down = {
@@ -401,7 +432,10 @@ class MultiplexRunner:
         for job in self.jobs:
             if job.name not in sent:
                 continue
-            per_facility = {_facility_of(r): _metrics_of(r) for r in replies[job.name]}
+            per_facility = merge_observed(
+                {_facility_of(r): _metrics_of(r) for r in replies[job.name]},
+                _observed(job, job.num_rounds, "evaluate"),
+            )
             try:
                 aggregated = job.strategy.aggregate_evaluate(job.num_rounds, replies[job.name])
             except Exception as err:

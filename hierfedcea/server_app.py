@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
-from logging import INFO
+from logging import INFO, WARNING
 from pathlib import Path
 
 from flwr.app import ConfigRecord, Context, Message, MessageType, RecordDict
@@ -20,6 +20,8 @@ from flwr.serverapp import Grid, ServerApp
 from flwr.supercore import log
 
 from hierfedcea.clients.facility import facility_of
+from hierfedcea.clients.observations import ObservationReader, job_directory
+from hierfedcea.clients.store import store_base
 from hierfedcea.config import RunConfig, from_run_config, to_run_config
 from hierfedcea.engine import Job, MultiplexRunner
 from hierfedcea.errors import ConfigError
@@ -101,6 +103,13 @@ def _late_joiner(
     return lambda server_round: others if server_round < cs.join_round else None
 
 
+def _run_id(grid: Grid) -> int:
+    try:
+        return int(grid.run.run_id)
+    except (AttributeError, TypeError, ValueError):
+        return 0
+
+
 def run_jobs(
     grid: Grid, cfg: RunConfig, *, echo: bool = True, node_wait_s: float = _NODE_WAIT_S
 ) -> Path:
@@ -140,10 +149,23 @@ def run_jobs(
         else {}
     )
     jobs = []
+    # simulation: the facilities' stores are on this machine (the omniscient observer)
+    stores = store_base({}, cfg.output_dir, _run_id(grid))
+    notes: dict[str, list[str]] = {}
     for index, (name, job_cfg) in enumerate(zip(names, jobs_cfg, strict=True)):
         strategy, initial = build_strategy(job_cfg, len(nodes))
         recorder = JobRecorder(root / name if len(jobs_cfg) > 1 else root)
-        recorder.write_config({"run_config": to_run_config(job_cfg), "job": name, "index": index})
+        job_notes = list(job_cfg.privacy.notes())
+        if job_notes:
+            notes[name] = job_notes
+        recorder.write_config(
+            {
+                "run_config": to_run_config(job_cfg),
+                "job": name,
+                "index": index,
+                "privacy_notes": job_notes,
+            }
+        )
         jobs.append(
             Job(
                 name=name,
@@ -153,8 +175,11 @@ def run_jobs(
                 num_rounds=job_cfg.num_server_rounds,
                 recorder=recorder,
                 active_nodes=_late_joiner(job_cfg, nodes, identities),
+                observations=ObservationReader(stores, job_directory(name, index)),
             )
         )
+    for note in sorted({n for ns in notes.values() for n in ns}):
+        log(WARNING, "privacy: %s (jobs: %s)", note, [j for j, ns in notes.items() if note in ns])
     log(INFO, "hierfedcea: %d job(s), %d facilities, writing to %s", len(jobs), len(nodes), root)
     printer = RoundPrinter(echo=echo)
     runner = MultiplexRunner(
@@ -172,9 +197,13 @@ def run_jobs(
     summary = {
         "jobs": {j.name: {"failed": j.failed, "dir": str(j.recorder.directory)} for j in jobs},
         "wall_seconds": time.perf_counter() - t0,
+        "privacy_notes": notes,
     }
     atomic_write_json(root / "run.json", summary)
     printer.final(jobs)
+    for name, job_notes in notes.items():
+        for note in job_notes:
+            log(WARNING, "privacy: job %s: %s", name, note)
     if echo:
         print(json.dumps({"output_dir": str(root), **summary}, default=str), flush=True)
     return root

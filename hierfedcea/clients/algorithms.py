@@ -21,6 +21,7 @@ import numpy as np
 from flwr.app import ArrayRecord, Context, Message, MetricRecord, RecordDict
 from numpy.typing import NDArray
 
+from hierfedcea.clients import observations
 from hierfedcea.clients.facility import (
     FacilityData,
     evaluate_model,
@@ -28,19 +29,24 @@ from hierfedcea.clients.facility import (
     facility_of,
     train_generator,
 )
+from hierfedcea.clients.jobs import job_configs
 from hierfedcea.clients.protocol import (
     FACILITY_RECORD,
     facility_record,
     received_parameters,
     shared_record,
 )
+from hierfedcea.clients.run_privacy import run_spend
 from hierfedcea.clients.state import FacilityState, load_state, save_state
+from hierfedcea.clients.store import FacilityStore, store_base
 from hierfedcea.config import RunConfig
 from hierfedcea.core.attacks import corrupt_parameters
 from hierfedcea.methods import method_spec, tier_map_for
 from hierfedcea.model import PIDMLP, state_arrays
+from hierfedcea.privacy.accounting import PrivacySpend
 from hierfedcea.privacy.calibration import PrivacyPlan, plan_privacy
 from hierfedcea.privacy.config import PrivacyConfig
+from hierfedcea.privacy.ledger import PrivacyLedger
 from hierfedcea.strategies.records import arrays_to_record, record_to_arrays
 from hierfedcea.strategies.registry import initial_model
 from hierfedcea.tiers import SHARED_TIERS, Tier, TierMap, record_key
@@ -97,6 +103,18 @@ class Call:
         config = self.msg.content.config_records.get("config")
         return float(config.get("proximal-mu", 0.0)) if config is not None else 0.0  # type: ignore[arg-type]
 
+    @property
+    def store(self) -> FacilityStore:
+        """The facility's own store for this job (decision 1: ``<base>/<facility>/<job>``)."""
+        config = self.msg.content.config_records.get("config")
+        name = config.get("job-name") if config is not None else None
+        base = store_base(self.context.node_config, self.cfg.output_dir, self.context.run_id)
+        return FacilityStore(
+            base,
+            facility_of(self.cfg, self.index).facility_id,
+            observations.job_directory(str(name) if name else None, self.job),
+        )
+
 
 def data_days(call: Call) -> float | None:
     """Days of local data this round: a late joiner's history grows; others use the window."""
@@ -132,8 +150,8 @@ def _initial_arrays(seed: int) -> dict[str, NDArray[np.float32]]:
     return state_arrays(initial_model(cfg))
 
 
-def _plan(cfg: RunConfig, tier_map: TierMap, num_examples: int) -> PrivacyPlan | None:
-    """The facility's privacy plan; shared by every job with the same privacy settings."""
+def _plan(cfg: RunConfig, tier_map: TierMap, num_examples: int, steps: int) -> PrivacyPlan | None:
+    """The facility's privacy plan for ``steps`` private steps a round (shared across jobs)."""
     if method_spec(cfg.strategy.name).tier_map == "local" or cfg.privacy.mode == "none":
         return None  # Local-Only releases nothing, so there is nothing to protect
     return _calibrated(
@@ -142,7 +160,7 @@ def _plan(cfg: RunConfig, tier_map: TierMap, num_examples: int) -> PrivacyPlan |
         cfg.num_server_rounds,
         num_examples,
         cfg.training.batch_size,
-        cfg.training.local_steps,
+        steps,
         cfg.fleet.num_facilities,
     )
 
@@ -204,9 +222,17 @@ class TieredClient:
         full.update(received)
         return full
 
+    def private_steps(self, cfg: RunConfig) -> int:
+        """Private (DP-SGD) steps a local round takes: E."""
+        return cfg.training.local_steps
+
+    def plan(self, call: Call) -> PrivacyPlan | None:
+        """The job's privacy plan, calibrated for the steps this method really takes."""
+        return _plan(call.cfg, call.tier_map, planning_examples(call), self.private_steps(call.cfg))
+
     def trainer(self, call: Call) -> LocalTrainer:
         """The cached trainer for this job's settings."""
-        plan = _plan(call.cfg, call.tier_map, planning_examples(call))
+        plan = self.plan(call)
         t = call.cfg.training
         return trainer_for(call.tier_map, plan, t.batch_size, t.lr, call.proximal_mu)
 
@@ -257,7 +283,29 @@ class TieredClient:
         arrays = self._reply_arrays(call, received, new)
         metrics.update(self._train_metrics(call, data.num_train, fs, result))
         metrics["client-seconds"] = time.perf_counter() - t0
-        return self._content(call, arrays, metrics, extra_records)
+        return self._content(call, arrays, self._outgoing(call, "train", metrics), extra_records)
+
+    def _outgoing(self, call: Call, kind: str, metrics: Mapping[str, float]) -> dict[str, float]:
+        """Write every metric to the facility's store; return the ones the reply may carry.
+
+        By default only :func:`~hierfedcea.clients.observations.public_metrics` leave the
+        facility; ``privacy.send-metrics=true`` sends all of them (outside the guarantee).
+        """
+        observations.record(call.store, kind, call.server_round, metrics)
+        if call.cfg.privacy.send_metrics:
+            return dict(metrics)
+        return observations.public_metrics(metrics)
+
+    def _privacy_metrics(
+        self, call: Call, ledger: PrivacyLedger | None, spend: PrivacySpend | None
+    ) -> dict[str, float]:
+        """``privacy.*``: the epsilons (joint first), missed rounds counted, the noise's origin."""
+        if ledger is None or spend is None:
+            return {}
+        out = {f"privacy.{k}": float(v) for k, v in spend.as_metrics().items()}
+        out["privacy.missed-rounds"] = float(ledger.missed_rounds)
+        out["privacy.reproducible-noise"] = float(call.cfg.privacy.reproducible_noise)
+        return out
 
     def _reply_arrays(self, call: Call, received: Arrays, new: Mapping[str, Any]) -> ArrayRecord:
         record = shared_record(new, call.tier_map)
@@ -281,8 +329,7 @@ class TieredClient:
             "train-loss": float(result.mean_loss),
             "facility-index": float(call.index),
         }
-        if result.spend is not None:
-            out.update({f"privacy.{k}": float(v) for k, v in result.spend.as_metrics().items()})
+        out.update(self._privacy_metrics(call, result.ledger, result.spend))
         return out
 
     def _content(
@@ -308,6 +355,10 @@ class TieredClient:
         """Handle the final EVALUATE message: the deployed model over the long horizon."""
         t0 = time.perf_counter()
         fs = load_state(call.context, call.job)
+        plan = self.plan(call)
+        if fs.ledger is not None and plan is not None:  # a lost last round is counted too
+            fs.ledger = plan.close_gaps(fs.ledger, through_round=call.server_round)
+            save_state(call.context, call.job, fs)
         received = received_parameters(call.msg.content.array_records["arrays"])
         data = local_data(call)
         model = self.final_model(call, fs, received)
@@ -321,26 +372,28 @@ class TieredClient:
         )
         metrics["num-examples"] = float(data.num_train)
         metrics["local-steps"] = float(fs.local_steps)
-        metrics["client-seconds"] = time.perf_counter() - t0
         if fs.ledger is not None:
-            from hierfedcea.privacy.accounting import account
-
-            spend = account(fs.ledger, delta=call.cfg.privacy.delta)
-            metrics.update({f"privacy.{k}": float(v) for k, v in spend.as_metrics().items()})
+            plan = self.plan(call)
+            spend = plan.spend(fs.ledger) if plan is not None else None
+            metrics.update(self._privacy_metrics(call, fs.ledger, spend))
+            metrics.update(
+                run_spend(call.context, job_configs(dict(call.context.run_config)), call.job)
+            )
+        metrics["client-seconds"] = time.perf_counter() - t0
+        facility = facility_of(call.cfg, call.index)
         return RecordDict(
             {
-                "metrics": MetricRecord(dict[str, MetricValue](metrics)),
-                FACILITY_RECORD: facility_record(
-                    facility_of(call.cfg, call.index).facility_id,
-                    facility_of(call.cfg, call.index).crop_family,
+                "metrics": MetricRecord(
+                    dict[str, MetricValue](self._outgoing(call, "evaluate", metrics))
                 ),
+                FACILITY_RECORD: facility_record(facility.facility_id, facility.crop_family),
             }
         )
 
     def final_model(self, call: Call, fs: FacilityState, received: Arrays) -> Arrays:
         """The model evaluated at the end (the deployed one; personalised if configured)."""
         model = self.deployed(call, fs, received)
-        plan = _plan(call.cfg, call.tier_map, planning_examples(call))
+        plan = self.plan(call)
         if plan is not None and plan.mode == "sample" and plan.config.local_tier == "after_release":
             data = local_data(call)
             trainer = self.trainer(call)

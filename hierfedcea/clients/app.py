@@ -9,8 +9,6 @@ carry the shared tiers and metrics only.
 
 from __future__ import annotations
 
-from functools import lru_cache
-
 import torch
 from flwr.app import Context, Message, RecordDict
 from flwr.clientapp import ClientApp
@@ -18,8 +16,8 @@ from flwr.clientapp import ClientApp
 from hierfedcea.clients.algorithms import Call, TieredClient
 from hierfedcea.clients.baselines import PerFedAvgClient, ScaffoldClient
 from hierfedcea.clients.facility import facility_of
+from hierfedcea.clients.jobs import job_config
 from hierfedcea.clients.protocol import FACILITY_RECORD, facility_record
-from hierfedcea.config import RunConfig, from_run_config
 from hierfedcea.errors import ConfigError
 from hierfedcea.methods import method_spec
 
@@ -33,19 +31,6 @@ CLIENT_ALGORITHMS: dict[str, TieredClient] = {
     "scaffold": ScaffoldClient(),
     "perfedavg": PerFedAvgClient(),
 }
-
-
-@lru_cache(maxsize=32)
-def _job_configs(items: tuple[tuple[str, bool | int | float | str], ...]) -> tuple[RunConfig, ...]:
-    return tuple(from_run_config(dict(items)).job_list())
-
-
-def job_config(run_config: dict[str, bool | int | float | str], job: int) -> RunConfig:
-    """The configuration of job ``job`` of the run."""
-    jobs = _job_configs(tuple(sorted(run_config.items())))
-    if not 0 <= job < len(jobs):
-        raise ConfigError(f"job-index must be in [0, {len(jobs)}). Found {job!r}")
-    return jobs[job]
 
 
 def facility_index(context: Context) -> int:

@@ -19,6 +19,7 @@ from hierfedcea.clients.algorithms import (
 from hierfedcea.clients.facility import train_generator
 from hierfedcea.clients.protocol import received_parameters
 from hierfedcea.clients.state import FacilityState
+from hierfedcea.config import RunConfig
 from hierfedcea.model import state_arrays
 from hierfedcea.strategies.records import arrays_to_record
 from hierfedcea.strategies.scaffold import CONTROL_RECORD, DELTA_CONTROL_RECORD
@@ -59,6 +60,10 @@ class ScaffoldClient(TieredClient):
 # ---------------------------------------------------------------------------- Per-FedAvg
 class PerFedAvgClient(TieredClient):
     """Per-FedAvg, first order (:func:`hierfedcea.training.baselines.perfedavg_round`)."""
+
+    def private_steps(self, cfg: RunConfig) -> int:
+        """2E: each of the E meta-steps takes two private gradient steps (inner and outer)."""
+        return 2 * cfg.training.local_steps
 
     def local_round(
         self, call: Call, trainer: LocalTrainer, fs: FacilityState, received: Arrays

@@ -176,11 +176,19 @@ def evaluate_policy(
 
 def train_generator(
     cfg: RunConfig, index: int, server_round: int, stream: int = 0
-) -> torch.Generator:
-    """The seeded generator of a facility's local round (sampling and DP noise).
+) -> torch.Generator | None:
+    """The generator of a facility's local round, or None: draw from the facility's secret.
+
+    Under an accounted privacy setting (DP) the sampling and noise come from the facility's
+    own secret (OS entropy; :mod:`hierfedcea.privacy.noise`), which nobody who knows the run's
+    configuration can reproduce: this returns None.  Only with
+    ``privacy.reproducible-noise=true`` (or when nothing is accounted: no DP, clip-only) is it
+    a generator seeded from the job's seed, the facility and the round, which the server knows.
 
     ``stream`` separates independent uses within one round (e.g. Per-FedAvg's adaptation).
     """
+    if cfg.privacy.secret_noise:
+        return None
     return torch.Generator().manual_seed(
         derived_seed(cfg.seed, index, _TRAIN, server_round, stream)
     )

@@ -87,6 +87,13 @@ class RunConfig:
         if self.jobs:
             job_overrides(self.jobs)  # validates the JSON
         require(
+            not (self.privacy.accounted and self.engine.window > 1),
+            "engine.window > 1 lets two messages of one facility run at once on copies of its "
+            "state, and one job's privacy ledger update can be lost; DP runs need "
+            f"engine.window = 1. Found engine.window={self.engine.window!r}, "
+            f"privacy.mode={self.privacy.mode!r}",
+        )
+        require(
             self.coldstart.facility < self.fleet.num_facilities,
             f"coldstart facility must be < num_facilities ({self.fleet.num_facilities}). "
             f"Found {self.coldstart.facility!r}",

@@ -86,8 +86,9 @@ def test_facility_state_counts_steps_and_privacy_is_reported_joint_first(tmp_pat
 
 
 def test_same_config_same_results(tmp_path):
-    run_in_process(small(), tmp_path / "a")
-    run_in_process(small(), tmp_path / "b")
+    reproducible = {"privacy.reproducible-noise": True}  # DP noise is secret otherwise
+    run_in_process(small(**reproducible), tmp_path / "a")
+    run_in_process(small(**reproducible), tmp_path / "b")
     fa, fb = read_final(tmp_path / "a"), read_final(tmp_path / "b")
     for fid, metrics in fa["facilities"].items():
         for key, value in metrics.items():
