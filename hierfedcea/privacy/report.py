@@ -5,6 +5,8 @@ Usage::
     python -m hierfedcea.privacy.report [field=value ...] [--rounds 100] [--num-examples 10000]
         [--batch-size 64] [--local-steps 5] [--points 20] [--plot eps.png] [--json eps.json]
         [--utility results/privacy.json]
+    python -m hierfedcea.privacy.report --audit [--audit-trials 1000] [--plot audit.png]
+        [--json audit.json]
 
 ``field=value`` overrides any :class:`~hierfedcea.privacy.config.PrivacyConfig` field, e.g.
 ``mode=facility noise_global=1.0 noise_cluster=1.0`` or ``target_epsilon_joint=8``.
@@ -14,6 +16,11 @@ It calibrates the configuration for the planned run (as a facility would), then 
 2. the epsilons after the planned rounds, joint first, RDP and PLD, beside the targets;
 3. epsilon against rounds (table) and, with ``--plot``, the same as a PNG (with
    ``--utility``, a second panel: the measured RMSE of VPD against the joint epsilon).
+
+With ``--audit`` it runs the empirical audit instead (:mod:`hierfedcea.privacy.audit`): a
+server-side membership-inference attack on one facility's released update at epsilon 1, 4, 8,
+16 and without DP, under secret and under seed-known noise, against the bounds the epsilon
+implies (table; ``--plot``: the figure).
 
 The utility column (RMSE of VPD against epsilon = infinity) needs federated runs: the
 privacy-utility sweep of ``hierfedcea-experiments`` measures it, and ``--utility`` reads its
@@ -205,6 +212,8 @@ def _print(
     assert plan.noise is not None
     console = Console()
     cfg = plan.config
+    for note in cfg.notes():
+        console.print(f"[bold red]note[/bold red]: {note}")
     console.print(
         f"[bold]{cfg.mode}-level DP[/bold], delta = {cfg.delta:g}, {plan.rounds} rounds x "
         f"{plan.steps_per_round} steps at q = {plan.sampling_rate:.6g}, local tier: "
@@ -272,7 +281,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--utility", type=Path, default=None, help="privacy-sweep summary (privacy.json)"
     )
+    parser.add_argument("--audit", action="store_true", help="run the empirical audit")
+    parser.add_argument("--audit-trials", type=int, default=1000, help="trials per world")
+    parser.add_argument("--audit-examples", type=int, default=64, help="the facility's records")
+    parser.add_argument("--audit-fpr", type=float, default=0.05, help="FPR of the TPR column")
     args = parser.parse_args(argv)
+    if args.audit:
+        return _audit(parser, args)
     try:
         cfg = parse_overrides(args.overrides)
         if cfg.mode == "none":
@@ -298,6 +313,31 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"plot: {args.plot}")
     if args.json is not None:
         args.json.write_text(json.dumps(report_dict(plan, curve, utility), indent=2))
+        print(f"json: {args.json}")
+    return 0
+
+
+def _audit(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    from hierfedcea.privacy.audit import AuditConfig, run_audit
+    from hierfedcea.privacy.audit_report import audit_report, plot_audit, print_audit
+
+    try:
+        cfg = AuditConfig(
+            trials=args.audit_trials,
+            num_examples=args.audit_examples,
+            batch_size=args.batch_size,
+            local_steps=args.local_steps,
+            fpr=args.audit_fpr,
+        )
+    except ConfigError as err:
+        parser.error(str(err))
+    rows = run_audit(cfg)
+    print_audit(cfg, rows)
+    if args.plot is not None:
+        plot_audit(cfg, rows, args.plot)
+        print(f"plot: {args.plot}")
+    if args.json is not None:
+        args.json.write_text(json.dumps(audit_report(cfg, rows), indent=2))
         print(f"json: {args.json}")
     return 0
 
