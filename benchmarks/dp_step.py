@@ -3,11 +3,14 @@
 Both steps are :meth:`hierfedcea.training.LocalTrainer.step` on the paper's 7-3-3 model with
 batch 64 and the proximal term on: the non-private step is autograd's batch gradient, the
 DP step is tiered DP-SGD (Opacus per-sample gradients, per-tier clipping and noise, three
-tiers), with the seeded generator and with the OS-CSPRNG source.  For reference the same
-batch also goes through a textbook ``torch.optim.SGD`` step and through stock Opacus
-(``GradSampleModule`` + ``DPOptimizer``, one clip, one noise std).
-Timings are interleaved in blocks (median per function).  Then whole local rounds (E = 5
-Poisson steps on n = 8000 records, accounting included) are timed the same way.
+tiers), with a seeded generator, with a generator seeded from OS entropy for the step, and with
+the OS-CSPRNG source.  For reference the same batch also goes through a textbook
+``torch.optim.SGD`` step and through stock Opacus (``GradSampleModule`` + ``DPOptimizer``, one
+clip, one noise std).  Timings are interleaved in blocks (median per function).  Then whole
+local rounds (E = 5 Poisson steps on n = 8000 records, accounting included) are timed the same
+way with each source of DP randomness: the default secret (``secure_rng``: every draw from the
+OS CSPRNG), a generator seeded from OS entropy once per round (``secure_rng=False``) and the
+seeded, reproducible opt-in (``reproducible_noise=True``).
 
 Threads: a 36-parameter model gains nothing from intra-op threads, and on a 2-core machine
 shared with other work two OpenMP threads make every tiny op wait for a descheduled thread
@@ -22,6 +25,7 @@ Usage: ``python benchmarks/dp_step.py [--blocks 15] [--steps 300]``.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import statistics
 import time
@@ -35,6 +39,7 @@ from opacus.optimizers import DPOptimizer
 from hierfedcea.model import PAPER_TIER_MAP, PIDMLP, state_arrays
 from hierfedcea.privacy import PrivacyConfig, SecureRandom, TorchRandom, plan_privacy
 from hierfedcea.privacy.dpsgd import mse_per_example
+from hierfedcea.privacy.noise import secret_generator
 from hierfedcea.training import LocalTrainer
 
 BATCH = 64
@@ -104,6 +109,7 @@ def main() -> None:
         "plain": lambda: plain.step(x, y, source, BATCH, ref_plain),
         "dp": lambda: dp.step(x, y, source, BATCH, ref_dp),
         "dp_secure_rng": lambda: dp.step(x, y, secure, BATCH, ref_dp),
+        "dp_os_seeded": lambda: dp.step(x, y, TorchRandom(secret_generator()), BATCH, ref_dp),
         "textbook_sgd": textbook_step,
         "stock_opacus_dp": stock_step,
     }
@@ -126,21 +132,40 @@ def main() -> None:
     n = 8000
     X = torch.randn(n, 7, generator=gen)
     Y = torch.randn(n, 3, generator=gen)
-    plan = plan_privacy(PrivacyConfig(), PAPER_TIER_MAP, rounds=100, num_examples=n)
     r_plain = LocalTrainer(PIDMLP(), PAPER_TIER_MAP)
-    r_dp = LocalTrainer(PIDMLP(), PAPER_TIER_MAP, privacy=plan, accountants=("rdp",))
-    start = state_arrays(r_dp.model)
-    ledger = r_dp.train(X, Y, generator=gen).ledger  # warms the accountant's cache
+    sources = {  # privacy settings that differ only in where the DP randomness comes from
+        "dp_secure": PrivacyConfig(),
+        "dp_os_seeded": PrivacyConfig(secure_rng=False),
+        "dp_reproducible": PrivacyConfig(reproducible_noise=True),
+    }
+    trainers = {
+        name: LocalTrainer(
+            PIDMLP(),
+            PAPER_TIER_MAP,
+            privacy=plan_privacy(cfg, PAPER_TIER_MAP, rounds=100, num_examples=n),
+            accountants=("rdp",),
+        )
+        for name, cfg in sources.items()
+    }
+    start = state_arrays(r_plain.model)
+    ledgers = {
+        name: t.train(X, Y, generator=gen if "repro" in name else None).ledger
+        for name, t in trainers.items()
+    }  # warms the accountant's cache
 
     def round_plain() -> None:
         r_plain.load(start)
         r_plain.train(X, Y, generator=gen)
 
-    def round_dp() -> None:
-        r_dp.load(start)
-        r_dp.train(X, Y, generator=gen, ledger=ledger)
+    def round_dp(name: str) -> None:
+        trainers[name].load(start)
+        seeded = gen if name == "dp_reproducible" else None
+        trainers[name].train(X, Y, generator=seeded, ledger=ledgers[name])
 
-    rounds = _side_by_side({"plain": round_plain, "dp": round_dp}, 5, 40)
+    fns: dict[str, Callable[[], object]] = {"plain": round_plain}
+    for name in trainers:
+        fns[name] = functools.partial(round_dp, name)
+    rounds = _side_by_side(fns, 5, 40)
     print(f"local round (E=5, n={n}, load + train + RDP accounting, cached), {args.threads} thr:")
     for name, sec in rounds.items():
         print(f"  {name:16s} {sec * 1e3:8.2f} ms/round")
@@ -156,8 +181,14 @@ def main() -> None:
                 "stock_opacus_ratio_vs_textbook": round(
                     t["stock_opacus_dp"] / t["textbook_sgd"], 3
                 ),
-                "dp_round_ms": round(rounds["dp"] * 1e3, 3),
+                "dp_os_seeded_step_us": round(t["dp_os_seeded"] * 1e6, 1),
+                "dp_round_ms": round(rounds["dp_secure"] * 1e3, 3),
+                "dp_os_seeded_round_ms": round(rounds["dp_os_seeded"] * 1e3, 3),
+                "dp_reproducible_round_ms": round(rounds["dp_reproducible"] * 1e3, 3),
                 "plain_round_ms": round(rounds["plain"] * 1e3, 3),
+                "secure_vs_reproducible_round": round(
+                    rounds["dp_secure"] / rounds["dp_reproducible"], 3
+                ),
                 "torch_threads": args.threads,
                 "ratio_default_threads": round(t_default["dp"] / t_default["plain"], 3),
                 "default_threads": default_threads,
