@@ -20,8 +20,11 @@ from flwr.serverapp import Grid, ServerApp
 from flwr.supercore import log
 
 from hierfedcea.clients.facility import facility_of
-from hierfedcea.clients.observations import ObservationReader, job_directory
-from hierfedcea.clients.store import store_base
+from hierfedcea.clients.observations import (
+    ObservationReader,
+    facility_store_base,
+    job_directory,
+)
 from hierfedcea.config import RunConfig, from_run_config, to_run_config
 from hierfedcea.engine import Job, MultiplexRunner
 from hierfedcea.errors import ConfigError
@@ -150,7 +153,7 @@ def run_jobs(
     )
     jobs = []
     # simulation: the facilities' stores are on this machine (the omniscient observer)
-    stores = store_base({}, cfg.output_dir, _run_id(grid))
+    stores = facility_store_base({}, cfg.output_dir, _run_id(grid))
     notes: dict[str, list[str]] = {}
     for index, (name, job_cfg) in enumerate(zip(names, jobs_cfg, strict=True)):
         strategy, initial = build_strategy(job_cfg, len(nodes))

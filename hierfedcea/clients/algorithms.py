@@ -11,6 +11,7 @@ noise and accounting are identical for every method.
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -38,7 +39,7 @@ from hierfedcea.clients.protocol import (
 )
 from hierfedcea.clients.run_privacy import run_spend
 from hierfedcea.clients.state import FacilityState, load_state, save_state
-from hierfedcea.clients.store import FacilityStore, store_base
+from hierfedcea.clients.store import FacilityStore
 from hierfedcea.config import RunConfig
 from hierfedcea.core.attacks import corrupt_parameters
 from hierfedcea.methods import method_spec, tier_map_for
@@ -53,6 +54,8 @@ from hierfedcea.tiers import SHARED_TIERS, Tier, TierMap, record_key
 from hierfedcea.training import LocalTrainer, LocalTrainResult
 
 __all__ = ["Call", "TieredClient", "local_data", "trainer_for"]
+
+_LOG = logging.getLogger(__name__)
 
 Arrays = dict[str, NDArray[Any]]
 MetricValue = int | float | list[int] | list[float]
@@ -108,7 +111,9 @@ class Call:
         """The facility's own store for this job (decision 1: ``<base>/<facility>/<job>``)."""
         config = self.msg.content.config_records.get("config")
         name = config.get("job-name") if config is not None else None
-        base = store_base(self.context.node_config, self.cfg.output_dir, self.context.run_id)
+        base = observations.facility_store_base(
+            self.context.node_config, self.cfg.output_dir, self.context.run_id
+        )
         return FacilityStore(
             base,
             facility_of(self.cfg, self.index).facility_id,
@@ -291,7 +296,10 @@ class TieredClient:
         By default only :func:`~hierfedcea.clients.observations.public_metrics` leave the
         facility; ``privacy.send-metrics=true`` sends all of them (outside the guarantee).
         """
-        observations.record(call.store, kind, call.server_round, metrics)
+        try:
+            observations.record(call.store, kind, call.server_round, metrics)
+        except OSError as err:  # monitoring must not stop a facility's round
+            _LOG.warning("facility %d: observations not written (%s)", call.index, err)
         if call.cfg.privacy.send_metrics:
             return dict(metrics)
         return observations.public_metrics(metrics)
@@ -373,7 +381,6 @@ class TieredClient:
         metrics["num-examples"] = float(data.num_train)
         metrics["local-steps"] = float(fs.local_steps)
         if fs.ledger is not None:
-            plan = self.plan(call)
             spend = plan.spend(fs.ledger) if plan is not None else None
             metrics.update(self._privacy_metrics(call, fs.ledger, spend))
             metrics.update(

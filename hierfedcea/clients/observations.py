@@ -29,12 +29,13 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from hierfedcea.clients.store import FacilityStore
+from hierfedcea.clients.store import FacilityStore, store_base
 
 __all__ = [
     "OBSERVATIONS",
     "PUBLIC_METRICS",
     "ObservationReader",
+    "facility_store_base",
     "is_public",
     "job_directory",
     "public_metrics",
@@ -46,6 +47,18 @@ OBSERVATIONS = "observations"
 #: Reply metrics that are not statistics of the facility's data (everything ``privacy.*`` too).
 PUBLIC_METRICS: frozenset[str] = frozenset({"num-examples", "local-steps", "facility-index"})
 _PUBLIC_PREFIX = "privacy."
+
+
+def facility_store_base(node_config: Mapping[str, Any], output_dir: str, run_id: int) -> Path:
+    """Where the facilities of a run keep their stores, as both a facility and the harness see it.
+
+    :func:`~hierfedcea.clients.store.store_base` with the run's ``output-dir`` only if it is
+    absolute: a relative one would resolve against each process's own working directory, and
+    the simulation engine's workers need not share the ServerApp's; then the per-run cache
+    directory (same user, same machine) is used.
+    """
+    absolute = output_dir if output_dir and Path(output_dir).expanduser().is_absolute() else None
+    return store_base(node_config, absolute, run_id)
 
 
 def job_directory(job_name: str | None, job_index: int) -> str:

@@ -83,7 +83,9 @@ def run_spend(context: Context, jobs: Sequence[RunConfig], job: int) -> dict[str
     spent = (
         {a: math.inf for a in ("rdp", "pld")}
         if unprotected
-        else account_composed(ledgers, delta=delta)
+        else account_composed(
+            ledgers, delta=delta, sampling_rate_grid=jobs[job].privacy.sampling_rate_grid
+        )
     )
     out.update({f"{RUN_PREFIX}epsilon-joint-{a}": float(v) for a, v in spent.items()})
     return out

@@ -74,6 +74,12 @@ def test_flwr_run_simulation_end_to_end(tmp_path: Path):
     assert rounds[-1]["strategy"]["outcomes"]
     final = read_final(out)
     assert len(final["facilities"]) == 3
+    # monitoring metrics stay out of the replies, yet the harness read them from the
+    # facilities' stores, written by the simulation engine's workers
+    for metrics in rounds[-1]["facilities"].values():
+        assert "eval.rmse_vpd_kpa" in metrics
+        assert "train-loss" in metrics
+    assert all("rmse_vpd_kpa" in m for m in final["facilities"].values())
     config = json.loads((out / "config.json").read_text())
     assert config["run_config"]["num-facilities"] == 3
     assert listed.returncode == 0, listed.stderr

@@ -11,7 +11,7 @@ from hierfedcea.errors import ConfigError
 from hierfedcea.model import PAPER_TIER_MAP
 from hierfedcea.privacy.accounting import epsilon
 from hierfedcea.privacy.calibration import plan_privacy
-from hierfedcea.privacy.config import PrivacyConfig
+from hierfedcea.privacy.config import REPRODUCIBLE_NOISE_WARNING, PrivacyConfig
 from hierfedcea.privacy.report import epsilon_curve, main, parse_overrides
 
 
@@ -138,3 +138,25 @@ def test_utility_rows_go_into_the_table_the_json_and_a_second_panel(
 
     # the utility panel makes the figure wider than the epsilon curve alone
     assert Image.open(two).size[0] > Image.open(one).size[0]
+
+
+def test_reproducible_noise_is_flagged_by_the_report(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["reproducible_noise=true", "--rounds", "2", "--points", "1"]) == 0
+    assert REPRODUCIBLE_NOISE_WARNING in " ".join(capsys.readouterr().out.split())
+
+
+@pytest.mark.slow
+def test_the_audit_command_writes_its_table_json_and_figure(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out_json, out_png = tmp_path / "audit.json", tmp_path / "audit.png"
+    args = ["--audit", "--audit-trials", "20", "--json", str(out_json), "--plot", str(out_png)]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert "BREAKS the bound" in printed  # seed-known noise, at least at epsilon 1
+    data = json.loads(out_json.read_text())
+    rows = data["rows"]
+    assert [(r["epsilon"], r["noise"]) for r in rows][-1] == (None, "none")
+    assert {r["noise"] for r in rows} == {"secret", "seed-known", "none"}
+    assert all(0.0 <= r["tpr_ci"][0] <= r["tpr"] <= r["tpr_ci"][1] <= 1.0 for r in rows)
+    assert out_png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
