@@ -41,7 +41,6 @@ from flwr.app import (
 )
 from flwr.serverapp import Grid
 from flwr.serverapp.strategy import Strategy
-from flwr.serverapp.strategy.strategy_utils import sample_nodes
 from flwr.supercore import log
 from numpy.typing import NDArray
 
@@ -63,6 +62,7 @@ from hierfedcea.strategies.records import (
     record_to_arrays,
     weighted_metrics,
 )
+from hierfedcea.strategies.sampling import PURPOSE_EVALUATE, PURPOSE_TRAIN, sample_node_ids
 from hierfedcea.tiers import Tier, TierMap
 
 __all__ = ["HierFedCEA", "ReferenceFn"]
@@ -95,7 +95,11 @@ class HierFedCEA(Strategy):
     fraction_evaluate : float
         Share of nodes sampled by ``configure_evaluate``, in [0, 1].
     min_available_nodes : int
-        Wait for at least this many connected nodes before sampling.
+        Wait for at least this many connected nodes before sampling (also the smallest
+        sample).
+    seed : int
+        Seed of the node samples (:func:`~hierfedcea.strategies.sampling.sample_node_ids`):
+        the same seed samples the same nodes every run.
     query_timeout : float
         Seconds to wait for newcomers' identity replies.
     arrayrecord_key, configrecord_key : str
@@ -111,6 +115,7 @@ class HierFedCEA(Strategy):
         fraction_train: float = 1.0,
         fraction_evaluate: float = 1.0,
         min_available_nodes: int = 2,
+        seed: int = 0,
         query_timeout: float = 60.0,
         arrayrecord_key: str = "arrays",
         configrecord_key: str = "config",
@@ -128,10 +133,13 @@ class HierFedCEA(Strategy):
             raise ConfigError(f"fraction_evaluate must be in [0, 1]. Found {fraction_evaluate!r}")
         if min_available_nodes < 1:
             raise ConfigError(f"min_available_nodes must be >= 1. Found {min_available_nodes!r}")
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise ConfigError(f"seed must be an int >= 0. Found {seed!r}")
         self.reference = reference
         self.fraction_train = fraction_train
         self.fraction_evaluate = fraction_evaluate
         self.min_available_nodes = min_available_nodes
+        self.seed = seed
         self.query_timeout = query_timeout
         self.arrayrecord_key = arrayrecord_key
         self.configrecord_key = configrecord_key
@@ -151,7 +159,7 @@ class HierFedCEA(Strategy):
     ) -> Iterable[Message]:
         """One message per sampled node: global tier + that node's cluster tier."""
         self._ensure_state(arrays)
-        node_ids = self._sample(grid, self.fraction_train)
+        node_ids = self._sample(grid, self.fraction_train, server_round, PURPOSE_TRAIN)
         if server_round > 1:
             self._identify(grid, [n for n in node_ids if n not in self.nodes], config)
         cfg = dict(config)
@@ -211,7 +219,7 @@ class HierFedCEA(Strategy):
         if self.fraction_evaluate == 0.0:
             return []
         self._ensure_state(arrays)
-        node_ids = self._sample(grid, self.fraction_evaluate)
+        node_ids = self._sample(grid, self.fraction_evaluate, server_round, PURPOSE_EVALUATE)
         self._identify(grid, [n for n in node_ids if n not in self.nodes], config)
         cfg = dict(config)
         cfg["server-round"] = server_round
@@ -257,11 +265,17 @@ class HierFedCEA(Strategy):
             raise ConfigError("HierFedCEA has no state yet: configure_train must run first")
         return self.state
 
-    def _sample(self, grid: Grid, fraction: float) -> list[int]:
+    def _sample(self, grid: Grid, fraction: float, server_round: int, purpose: int) -> list[int]:
         total = len(list(grid.get_node_ids()))
         size = max(int(total * fraction), min(self.min_available_nodes, total) or 1)
-        node_ids, _ = sample_nodes(grid, self.min_available_nodes, size)
-        return sorted(node_ids)
+        return sample_node_ids(
+            grid,
+            size=size,
+            min_available_nodes=self.min_available_nodes,
+            seed=self.seed,
+            server_round=server_round,
+            purpose=purpose,
+        )
 
     def _identify(self, grid: Grid, node_ids: list[int], config: ConfigRecord) -> None:
         """Ask facilities not seen yet who they are (facility id, crop family)."""

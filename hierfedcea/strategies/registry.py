@@ -47,7 +47,11 @@ def _hierfedcea(cfg: RunConfig, num_nodes: int) -> Strategy:
     params = cfg.strategy.hierfedcea_params(cfg.training.prox_mu)
     reference = PhysicsReference.from_config(cfg, tier_map_for(cfg)) if params.trust else None
     return HierFedCEA(
-        tier_map_for(cfg), reference=reference, params=params, min_available_nodes=num_nodes
+        tier_map_for(cfg),
+        reference=reference,
+        params=params,
+        min_available_nodes=num_nodes,
+        seed=cfg.seed,
     )
 
 
@@ -57,7 +61,7 @@ STRATEGY_BUILDERS: dict[str, Builder] = {
     "fedprox": lambda cfg, n: _flower(FedProx, n, proximal_mu=cfg.training.prox_mu),
     "fedper": lambda cfg, n: _flower(FedAvg, n),
     "perfedavg": lambda cfg, n: _flower(FedAvg, n),
-    "scaffold": lambda cfg, n: Scaffold(min_available_nodes=n),
+    "scaffold": lambda cfg, n: Scaffold(min_available_nodes=n, seed=cfg.seed),
     "local": lambda cfg, n: LocalOnly(min_available_nodes=n),
     "krum": lambda cfg, n: _flower(Krum, n, num_malicious_nodes=cfg.strategy.krum_byzantine),
     "fedmedian": lambda cfg, n: _flower(FedMedian, n),

@@ -23,13 +23,13 @@ import numpy as np
 from flwr.app import ArrayRecord, ConfigRecord, Message, MessageType, MetricRecord, RecordDict
 from flwr.serverapp import Grid
 from flwr.serverapp.strategy import Strategy
-from flwr.serverapp.strategy.strategy_utils import sample_nodes
 from flwr.supercore import log
 from numpy.typing import NDArray
 
 from hierfedcea.core.aggregation import weighted_mean
 from hierfedcea.errors import ConfigError, ReplyRejectedError
 from hierfedcea.strategies.records import arrays_to_record, record_to_arrays, weighted_metrics
+from hierfedcea.strategies.sampling import PURPOSE_EVALUATE, PURPOSE_TRAIN, sample_node_ids
 
 __all__ = ["CONTROL_RECORD", "DELTA_CONTROL_RECORD", "Scaffold", "scaffold_update"]
 
@@ -93,6 +93,8 @@ class Scaffold(Strategy):
         Share of nodes sampled each round, in (0, 1].
     use_control_variates : bool
         False sends c = 0 and ignores Δc (reduces to FedAvg).
+    seed : int
+        Seed of the node samples (:func:`~hierfedcea.strategies.sampling.sample_node_ids`).
     """
 
     def __init__(
@@ -100,12 +102,14 @@ class Scaffold(Strategy):
         min_available_nodes: int = 2,
         fraction_train: float = 1.0,
         use_control_variates: bool = True,
+        seed: int = 0,
     ) -> None:
         if not 0.0 < fraction_train <= 1.0:
             raise ConfigError(f"fraction_train must be in (0, 1]. Found {fraction_train!r}")
         self.min_available_nodes = min_available_nodes
         self.fraction_train = fraction_train
         self.use_control_variates = use_control_variates
+        self.seed = seed
         self.control: Arrays | None = None
         self.num_total = 0
 
@@ -114,7 +118,7 @@ class Scaffold(Strategy):
         log(INFO, "\t└──> SCAFFOLD (control variates: %s)", self.use_control_variates)
 
     def _messages(
-        self, arrays: ArrayRecord, config: ConfigRecord, grid: Grid, kind: str
+        self, arrays: ArrayRecord, config: ConfigRecord, grid: Grid, kind: str, server_round: int
     ) -> list[Message]:
         x = record_to_arrays(arrays)
         if self.control is None:
@@ -122,7 +126,15 @@ class Scaffold(Strategy):
         total = len(list(grid.get_node_ids()))
         self.num_total = total
         size = max(1, int(total * self.fraction_train))
-        node_ids, _ = sample_nodes(grid, self.min_available_nodes, size)
+        purpose = PURPOSE_TRAIN if kind == MessageType.TRAIN else PURPOSE_EVALUATE
+        node_ids = sample_node_ids(
+            grid,
+            size=size,
+            min_available_nodes=self.min_available_nodes,
+            seed=self.seed,
+            server_round=server_round,
+            purpose=purpose,
+        )
         c = (
             self.control
             if self.use_control_variates
@@ -145,7 +157,7 @@ class Scaffold(Strategy):
         """Send x and c to the sampled facilities."""
         config["server-round"] = server_round
         self._x = record_to_arrays(arrays)
-        return self._messages(arrays, config, grid, MessageType.TRAIN)
+        return self._messages(arrays, config, grid, MessageType.TRAIN, server_round)
 
     def aggregate_train(
         self, server_round: int, replies: Iterable[Message]
@@ -207,7 +219,7 @@ class Scaffold(Strategy):
     ) -> Iterable[Message]:
         """Send the global model to every facility for evaluation."""
         config["server-round"] = server_round
-        return self._messages(arrays, config, grid, MessageType.EVALUATE)
+        return self._messages(arrays, config, grid, MessageType.EVALUATE, server_round)
 
     def aggregate_evaluate(
         self, server_round: int, replies: Iterable[Message]

@@ -8,11 +8,20 @@ round goes on, newcomers queried and cold-started, state saved and restored.
 
 from __future__ import annotations
 
+import random
 from collections.abc import Callable
 
 import numpy as np
 import pytest
-from flwr.app import ArrayRecord, ConfigRecord, Context, Message, MessageType, RecordDict
+from flwr.app import (
+    ArrayRecord,
+    ConfigRecord,
+    Context,
+    Message,
+    MessageType,
+    MetricRecord,
+    RecordDict,
+)
 from flwr.serverapp.strategy import FedAvg
 
 from hierfedcea.clients.protocol import facility_record, received_parameters, reply_content
@@ -21,6 +30,7 @@ from hierfedcea.errors import ConfigError
 from hierfedcea.inprocess import InProcessGrid
 from hierfedcea.strategies.hierfedcea import HierFedCEA
 from hierfedcea.strategies.records import arrays_to_record, record_to_arrays
+from hierfedcea.strategies.sampling import PURPOSE_TRAIN, sample_node_ids
 from hierfedcea.tiers import Tier, TierMap, record_key
 
 SHAPES = {"a.w": (3, 2), "b.w": (2, 2), "b.b": (2,), "c.b": (1,)}
@@ -287,3 +297,105 @@ def test_flower_start_loop_runs_the_strategy_as_a_drop_in():
     result = s.start(grid, initial_arrays=arrays_to_record(initial()), num_rounds=3)
     assert set(result.train_metrics_clientapp) == {1, 2, 3}
     assert result.train_metrics_clientapp[3]["accepted"] == 6
+
+
+def _sampled_nodes(seed: int, *, fraction: float = 0.5, rounds: int = 6) -> list[list[int]]:
+    """The nodes HierFedCEA trains each round with ``fraction_train``, replies aggregated."""
+    grid = InProcessGrid(fake_facility(), num_nodes=6)
+    s = HierFedCEA(
+        TMAP,
+        params=HierFedCEAParams(trust=False, refine=False),
+        fraction_train=fraction,
+        seed=seed,
+    )
+    out = []
+    for rnd in range(1, rounds + 1):
+        msgs = list(s.configure_train(rnd, arrays_to_record(initial()), ConfigRecord(), grid))
+        out.append([m.metadata.dst_node_id for m in msgs])
+        s.aggregate_train(rnd, list(grid.send_and_receive(msgs)))
+        assert len(s.last_report()["outcomes"]) == len(msgs)  # only the sampled replied
+    return out
+
+
+def test_fraction_train_samples_half_the_nodes_reproducibly_per_seed():
+    state = random.getstate()
+    a, b, other = _sampled_nodes(0), _sampled_nodes(0), _sampled_nodes(1)
+    assert random.getstate() == state  # Python's global RNG is neither used nor disturbed
+    for nodes in a:
+        assert len(nodes) == 3
+        assert len(set(nodes)) == 3
+        assert set(nodes) <= set(range(1, 7))
+    assert a == b  # same seed, same samples
+    assert a != other  # another seed, other samples
+    assert len({tuple(n) for n in a}) > 1  # a new sample every round, not one fixed half
+    assert [len(n) for n in _sampled_nodes(0, fraction=1.0, rounds=1)] == [6]
+
+
+def test_sampled_nodes_are_uniform_over_rounds():
+    """600 rounds of 3 out of 6 nodes: each node is drawn Binomial(600, 1/2) times (sd 12)."""
+    grid = InProcessGrid(fake_facility(), num_nodes=6)
+    counts = dict.fromkeys(range(1, 7), 0)
+    for rnd in range(1, 601):
+        for node in sample_node_ids(
+            grid, size=3, min_available_nodes=2, seed=5, server_round=rnd, purpose=PURPOSE_TRAIN
+        ):
+            counts[node] += 1
+    assert all(300 - 60 <= c <= 300 + 60 for c in counts.values()), counts
+
+
+def evaluating_facility(msg: Message, context: Context) -> Message:
+    node = context.node_id
+    if msg.metadata.message_type == MessageType.QUERY:
+        return Message(
+            RecordDict({"facility": facility_record(f"F{node:02d}", FAMILIES[node - 1])}),
+            reply_to=msg,
+        )
+    if node == 3:
+        raise RuntimeError("this facility's evaluation crashed")
+    metrics = {"num-examples": N_EXAMPLES[node - 1], "rmse": 0.1 * node, "energy": 10.0 - node}
+    content = RecordDict({"metrics": MetricRecord(metrics)})
+    content["facility"] = facility_record(f"F{node:02d}", FAMILIES[node - 1])
+    return Message(content, reply_to=msg)
+
+
+def test_fraction_evaluate_samples_and_aggregate_evaluate_is_an_example_weighted_mean():
+    s = HierFedCEA(
+        TMAP, params=HierFedCEAParams(trust=False), fraction_evaluate=0.5, min_available_nodes=1
+    )
+    grid = InProcessGrid(evaluating_facility, num_nodes=6)
+    msgs = list(s.configure_evaluate(4, arrays_to_record(initial()), ConfigRecord(), grid))
+    assert len(msgs) == 3
+    again = HierFedCEA(
+        TMAP, params=HierFedCEAParams(trust=False), fraction_evaluate=0.5, min_available_nodes=1
+    )
+    repeat = list(again.configure_evaluate(4, arrays_to_record(initial()), ConfigRecord(), grid))
+    assert [m.metadata.dst_node_id for m in repeat] == [m.metadata.dst_node_id for m in msgs]
+    # aggregate over every node (one reply is an error): weights 100, 300, 400, 50, 250
+    every = [
+        Message(RecordDict({"config": ConfigRecord()}), dst_node_id=n, message_type="evaluate")
+        for n in range(1, 7)
+    ]
+    replies = list(grid.send_and_receive(every))
+    assert sum(r.has_error() for r in replies) == 1
+    agg = s.aggregate_evaluate(4, replies)
+    assert agg is not None
+    ok = [n for n in range(1, 7) if n != 3]
+    w = [N_EXAMPLES[n - 1] for n in ok]
+    assert agg["rmse"] == pytest.approx(np.average([0.1 * n for n in ok], weights=w), rel=1e-12)
+    assert agg["energy"] == pytest.approx(np.average([10.0 - n for n in ok], weights=w), rel=1e-12)
+    assert agg["num-examples"] == pytest.approx(sum(w))
+    assert agg["rmse"] != pytest.approx(np.mean([0.1 * n for n in ok]))  # the weights matter
+
+
+def test_train_metrics_are_example_weighted_over_accepted_replies():
+    grid = InProcessGrid(fake_facility(), num_nodes=6)
+    s = HierFedCEA(TMAP, params=HierFedCEAParams(trust=False, refine=False))
+    msgs = list(s.configure_train(1, arrays_to_record(initial()), ConfigRecord(), grid))
+    replies = list(grid.send_and_receive(msgs))
+    for node, reply in enumerate(replies, start=1):
+        reply.content["metrics"]["train-loss"] = float(node**2)
+    _, metrics = s.aggregate_train(1, replies)
+    assert metrics is not None
+    expected = np.average([float(n**2) for n in range(1, 7)], weights=N_EXAMPLES)
+    assert metrics["train-loss"] == pytest.approx(expected, rel=1e-12)
+    assert metrics["accepted"] == 6
