@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import pytest
 import torch
 
 from hierfedcea.errors import ConfigError
 from hierfedcea.model import PIDMLP, paper_view
+from hierfedcea.sim import control
 from hierfedcea.sim import features as F  # noqa: N812
 from hierfedcea.sim import layout as L  # noqa: N812
 from hierfedcea.sim.fleet import make_fleet
@@ -110,3 +112,73 @@ def test_overshoot_metric_on_synthetic_trajectories() -> None:
     down = np.concatenate([[1.0], np.linspace(1.0, 0.75, 10), np.full(40, 0.8)])
     assert _overshoot_pct(down, 1.0, 0.8) == pytest.approx(25.0)
     assert _overshoot_pct(np.linspace(1.0, 1.19, 50), 1.0, 1.2) == 0.0
+
+
+DT = 10.0  # s, the VPD loop's sample time
+
+
+def _pid_step_by_hand(
+    kp: float, ki: float, kd: float, integ: float, err: float, deriv: float
+) -> tuple[float, float]:
+    """docs/simulator.md, "Control": u' = Kp e + Ki I - Kd D_f, u = clip(u', -1, 1),
+    I += e dt + (u - u') dt / (Ki T_t) with T_t = max(Kp / Ki, 10 dt), then |Ki I| <= 1."""
+    raw = kp * err + ki * integ - kd * deriv
+    u = min(max(raw, -1.0), 1.0)
+    t_track = max(kp / ki, 10.0 * DT)
+    new = integ + err * DT + (u - raw) * DT / (ki * t_track)
+    return u, min(max(new, -1.0 / ki), 1.0 / ki)
+
+
+@numba.njit
+def _jitted_step(s: np.ndarray, target: float, dt: float) -> float:
+    return control.vpd_control(s, target, dt)
+
+
+@pytest.mark.parametrize(
+    ("kp", "ki", "kd", "integ", "err", "deriv", "expected"),
+    [
+        # saturated high, T_t = Kp / Ki = 1000 s: 2 + 5 + (1 - 25.1) * 10 / 50 = 2.18
+        (50.0, 0.05, 0.0, 2.0, 0.5, 0.0, (1.0, 2.18)),
+        # saturated low through the derivative, T_t = 10 dt: -3 - 4 + 1.35 * 10 / 5 = -4.3
+        (0.5, 0.05, 1000.0, -3.0, -0.4, 0.002, (-1.0, -4.3)),
+        # not saturated: no back-calculation, I += e dt
+        (2.0, 0.01, 0.0, 10.0, 0.1, 0.0, (0.3, 11.0)),
+        # saturated and past the clamp: 22.5 - 1.15 = 21.35 -> 1 / Ki = 20
+        (2.0, 0.05, 0.0, 19.5, 0.3, 0.0, (1.0, 20.0)),
+    ],
+)
+def test_one_vpd_pid_step_against_the_documented_law(
+    kp: float,
+    ki: float,
+    kd: float,
+    integ: float,
+    err: float,
+    deriv: float,
+    expected: tuple[float, float],
+) -> None:
+    u_hand, i_hand = _pid_step_by_hand(kp, ki, kd, integ, err, deriv)
+    assert (u_hand, i_hand) == pytest.approx(expected, abs=1e-12)  # the numbers above
+    target = 1.0
+    s = np.zeros(L.N_STATE)
+    control.set_gains(s, kp, ki, kd, False)
+    assert s[L.S_ITRACK] == pytest.approx(DT / (ki * max(kp / ki, 10.0 * DT)), rel=1e-12)
+    assert s[L.S_ILIM] == pytest.approx(1.0 / ki, rel=1e-12)
+    s[L.S_I], s[L.S_YF], s[L.S_DF] = integ, target - err, deriv
+    jitted = s.copy()
+    u = control.vpd_control(s, target, DT)  # the numpy path (plain Python)
+    assert (u, s[L.S_U], s[L.S_I]) == pytest.approx((u_hand, u_hand, i_hand), rel=1e-12, abs=1e-12)
+    u_jit = _jitted_step(jitted, target, DT)  # the numba path (inlined, per lane)
+    assert (u_jit, jitted[L.S_I]) == pytest.approx((u_hand, i_hand), rel=1e-12, abs=1e-12)
+
+
+def test_a_change_of_ki_keeps_ki_times_the_integrator() -> None:
+    s = np.zeros(L.N_STATE)
+    control.set_gains(s, 1.0, 0.04, 0.0, False)
+    s[L.S_I] = 12.5  # Ki I = 0.5
+    control.set_gains(s, 1.0, 0.1, 0.0, False)
+    assert s[L.S_I] * 0.1 == pytest.approx(0.5, rel=1e-12)
+    s[L.S_U0] = 0.3
+    control.set_gains(s, 1.0, 0.02, 0.0, True)  # first step: starts at the steady output u0
+    assert s[L.S_I] * 0.02 == pytest.approx(0.3, rel=1e-12)
+    control.set_gains(s, 500.0, 5.0, -1.0, False)  # clipped to [0, GAIN_MAX]
+    assert (s[L.S_KP], s[L.S_KI], s[L.S_KD]) == (200.0, 1.0, 0.0)
