@@ -47,17 +47,29 @@ def test_bad_params_are_refused_naming_the_value(field, value):
     assert f"Found {value!r}" in str(info.value)
 
 
-def test_boundary_values_are_allowed():
-    HierFedCEAParams(
-        tau=0.0,
-        min_cluster_size=1,
-        refine_every=1,
-        t_warm=0,
-        t_warm_steps=0,
-        proximal_mu=0.0,
-        new_cluster_init="initial",
-    )
-    HierFedCEAParams(tau=1.0)
+@pytest.mark.parametrize(
+    ("field", "boundary", "beyond"),
+    [
+        ("tau", 0.0, -1e-12),
+        ("tau", 1.0, 1.0 + 1e-12),
+        ("min_cluster_size", 1, 0),
+        ("refine_every", 1, 0),
+        ("t_warm", 0, -1),
+        ("t_warm_steps", 0, -1),
+        ("proximal_mu", 0.0, -1e-12),
+    ],
+)
+def test_a_boundary_value_is_kept_and_the_next_one_out_is_refused(field, boundary, beyond):
+    params = HierFedCEAParams(**{field: boundary})
+    assert getattr(params, field) == boundary
+    assert params.to_dict() == {**HierFedCEAParams().to_dict(), field: boundary}
+    with pytest.raises(ConfigError, match=field):
+        HierFedCEAParams(**{field: beyond})
+
+
+def test_every_new_cluster_init_is_accepted():
+    for init in ("fleet-mean", "initial"):
+        assert HierFedCEAParams(new_cluster_init=init).new_cluster_init == init
 
 
 def test_unknown_tier_names_are_refused():

@@ -6,9 +6,11 @@ import json
 
 import pytest
 import torch
+from flwr.app import ConfigRecord, Message, MessageType, RecordDict
 
-from hierfedcea.clients.facility import FacilityData, facility_data
-from hierfedcea.config import RunConfig, with_overrides
+from hierfedcea.client_app import app as client_app
+from hierfedcea.clients.facility import FacilityData, evaluate_model, facility_data
+from hierfedcea.config import RunConfig, to_run_config, with_overrides
 from hierfedcea.errors import ConfigError
 from hierfedcea.experiments import pooled
 from hierfedcea.experiments.pooled import (
@@ -17,7 +19,12 @@ from hierfedcea.experiments.pooled import (
     train_centralized,
     train_current_tl,
 )
+from hierfedcea.inprocess import InProcessGrid
+from hierfedcea.model import state_arrays
 from hierfedcea.results import read_final
+from hierfedcea.strategies.records import arrays_to_record
+from hierfedcea.strategies.registry import initial_model
+from hierfedcea.tiers import Tier, record_key
 
 
 def small(**extra) -> RunConfig:
@@ -112,15 +119,34 @@ def test_run_pooled_writes_the_federated_output_format(tmp_path, one_torch_threa
 
 
 def test_pooled_evaluation_is_the_federated_final_evaluation(tmp_path, one_torch_thread):
-    from hierfedcea.clients.facility import evaluate_model
-
+    """The Centralized model, sent to a federated facility in a final EVALUATE message (a
+    FedAvg job: every parameter global), scores what run_pooled wrote for that facility."""
     cfg = small(strategy="centralized")
     arrays, _ = train_centralized(cfg)
-    out = run_pooled(cfg, output_dir=tmp_path, echo=False)
-    final = read_final(out)
-    ref = evaluate_model(
-        cfg, 1, arrays, days=cfg.eval.final_days, start_day=cfg.eval.final_start_day, final=True
+    final = read_final(run_pooled(cfg, output_dir=tmp_path, echo=False))
+    fed = with_overrides(cfg, {"strategy": "fedavg", "privacy.mode": "none"})
+    grid = InProcessGrid(client_app, 3, run_config=to_run_config(fed))
+    content = RecordDict(
+        {
+            "arrays": arrays_to_record({record_key(Tier.GLOBAL, n): v for n, v in arrays.items()}),
+            "config": ConfigRecord({"job-index": 0, "server-round": fed.num_server_rounds}),
+        }
     )
-    assert final["facilities"]["F01"]["rmse_vpd_kpa"] == pytest.approx(
-        ref["rmse_vpd_kpa"], rel=1e-12
+    (reply,) = grid.send_and_receive(
+        [Message(content, dst_node_id=2, message_type=MessageType.EVALUATE)]
     )
+    assert not reply.has_error()
+    federated = reply.content["metrics"]
+    pooled_f01 = final["facilities"]["F01"]
+    for key in ("rmse_vpd_kpa", "energy_kwh_m2_day", "time_in_band_pct", "num-examples"):
+        assert pooled_f01[key] == pytest.approx(federated[key], rel=1e-12), key
+    # the deployed model is the trained one: the round-0 model scores differently
+    untrained = evaluate_model(
+        cfg,
+        1,
+        state_arrays(initial_model(cfg)),
+        days=cfg.eval.final_days,
+        start_day=cfg.eval.final_start_day,
+        final=True,
+    )
+    assert untrained["rmse_vpd_kpa"] != pytest.approx(pooled_f01["rmse_vpd_kpa"], rel=1e-6)

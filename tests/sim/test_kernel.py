@@ -86,10 +86,32 @@ def test_same_seed_same_metrics_other_seed_differs() -> None:
 
 
 def test_fractional_days_and_start_day() -> None:
-    fac = make_fleet(1, "iid", seed=0)
-    rec = evaluate(fac, [oracle_policy(fac[0])], days=0.25, seed=0, start_day=180)[0]
+    """A quarter day from day 180 is 360 one-minute samples of summer weather, and the
+    oracle's RMSE is bounded by the same plant without control, on the same weather."""
+    fac = make_fleet(1, "iid", seed=0)  # climate zone 4A: day 180 is summer, day 0 winter
+    summer = simulate(fac, [oracle_policy(fac[0])], days=0.25, seed=0, start_day=180,
+                      trace_every_s=60.0)  # fmt: skip
+    rec = summer.records[0]
+    # tracing at the gain-update period observes without perturbing
+    plain = evaluate(fac, [oracle_policy(fac[0])], days=0.25, seed=0, start_day=180)[0]
+    np.testing.assert_equal(rec.as_dict(), plain.as_dict())  # NaN == NaN
     assert rec.days == 0.25
-    assert 0.0 < rec.rmse_vpd_kpa < 0.5
+    assert summer.traces is not None
+    t_s = summer.traces.channel("t_s")
+    assert t_s.shape == (fac[0].num_zones, 360)
+    assert t_s[0, -1] == pytest.approx(0.25 * 86400.0)
+    winter = simulate(fac, [oracle_policy(fac[0])], days=0.25, seed=0, start_day=0,
+                      trace_every_s=60.0)  # fmt: skip
+    assert winter.traces is not None
+    t_out_summer = summer.traces.channel("t_out").mean()
+    assert t_out_summer > winter.traces.channel("t_out").mean() + 10.0
+    # RMSE^2 = std^2 + bias^2 of the same error samples
+    assert rec.rmse_vpd_kpa**2 == pytest.approx(rec.std_vpd_kpa**2 + rec.bias_vpd_kpa**2)
+    uncontrolled = evaluate(fac, [FixedGainPolicy(0.0, 0.0, 0.0)], days=0.25, seed=0,
+                            start_day=180)[0]  # fmt: skip
+    assert rec.rmse_vpd_kpa < 0.05 * uncontrolled.rmse_vpd_kpa
+    assert rec.rmse_vpd_kpa < fac[0].crop_params.vpd_tol_kpa  # inside the crop's band
+    assert rec.time_in_band_pct > 95.0
     assert rec.n_setpoint_steps >= 0
 
 
