@@ -18,6 +18,7 @@ from hierfedcea.results import read_final, read_rounds
 from hierfedcea.server_app import run_jobs
 from hierfedcea.strategies.records import record_to_arrays
 from hierfedcea.tiers import Tier
+from tests.runconfig import small_config
 
 SMALL = {
     "num-facilities": 4,
@@ -30,7 +31,7 @@ SMALL = {
 
 
 def small(**extra: object) -> RunConfig:
-    return with_overrides(RunConfig(), {**SMALL, **extra})
+    return small_config(SMALL, **extra)
 
 
 def run_in_process(cfg: RunConfig, tmp_path, tamper=None) -> InProcessGrid:
@@ -85,14 +86,27 @@ def test_facility_state_counts_steps_and_privacy_is_reported_joint_first(tmp_pat
         assert all(joint >= metrics[k] - 1e-9 for k in keys if "epsilon" in k and "joint" not in k)
 
 
-def test_same_config_same_results(tmp_path):
+def _comparable(directory) -> tuple[list[dict], dict]:
+    """Per-round and final per-facility metrics, without the wall-clock timings."""
+
+    def strip(per_facility: dict) -> dict:
+        return {
+            fid: {k: v for k, v in m.items() if k != "client-seconds"}
+            for fid, m in per_facility.items()
+        }
+
+    rounds = [strip(r["facilities"]) for r in read_rounds(directory)]
+    return rounds, strip(read_final(directory)["facilities"])
+
+
+def test_same_config_same_results_and_another_seed_differs(tmp_path):
     run_in_process(small(), tmp_path / "a")
     run_in_process(small(), tmp_path / "b")
-    fa, fb = read_final(tmp_path / "a"), read_final(tmp_path / "b")
-    for fid, metrics in fa["facilities"].items():
-        for key, value in metrics.items():
-            if key != "client-seconds":
-                assert fb["facilities"][fid][key] == value, (fid, key)
+    run_in_process(small(seed=1), tmp_path / "c")
+    a, b, c = (_comparable(tmp_path / d) for d in "abc")
+    assert a == b
+    assert len(a[0]) == 3
+    assert a[1] != c[1]  # the results depend on the seed: the comparison can fail
 
 
 def test_a_facility_count_that_does_not_match_the_federation_is_refused(tmp_path):
@@ -102,13 +116,31 @@ def test_a_facility_count_that_does_not_match_the_federation_is_refused(tmp_path
         run_jobs(grid, cfg, echo=False, node_wait_s=0.5)
 
 
-def test_several_methods_multiplexed_in_one_run(tmp_path):
-    jobs = json.dumps([{"strategy": s} for s in ("hierfedcea", "fedavg", "local", "scaffold")])
-    run_in_process(small(jobs=jobs, **{"privacy.mode": "none"}), tmp_path)
-    for name in ("hierfedcea", "fedavg", "local", "scaffold"):
-        final = read_final(tmp_path / f"{name}-full-seed0")
-        assert len(final["facilities"]) == 4
-        assert np.isfinite(final["fleet"]["rmse_vpd_kpa.mean"])
+def test_several_methods_multiplexed_in_one_run_each_as_if_run_alone(tmp_path):
+    names = ("hierfedcea", "fedavg", "local", "scaffold")
+    jobs = json.dumps([{"strategy": s} for s in names])
+    replies: list[Message] = []
+    run_in_process(
+        small(jobs=jobs, **{"privacy.mode": "none"}),
+        tmp_path / "all",
+        tamper=lambda n, r: replies.append(r) or r,
+    )
+    finals = {}
+    for name in names:
+        directory = tmp_path / "all" / f"{name}-full-seed0"
+        finals[name] = _comparable(directory)[1]
+        assert set(finals[name]) == {"F00", "F01", "F02", "F03"}
+        assert len(read_rounds(directory)) == 3
+        assert np.isfinite(read_final(directory)["fleet"]["rmse_vpd_kpa.mean"])
+    # the methods really differ: Local-Only shares nothing, the federated ones do
+    train = [r for r in replies if r.metadata.message_type == "train"]
+    assert len(train) == 4 * 3 * len(names)
+    assert sum(len(r.content["arrays"]) == 0 for r in train) == 4 * 3  # Local-Only's replies
+    assert finals["local"] != finals["fedavg"]
+    # multiplexing changes nothing: HierFedCEA alone gives the same rounds and final metrics
+    run_in_process(small(**{"privacy.mode": "none"}), tmp_path / "alone")
+    alone = _comparable(tmp_path / "alone")
+    assert alone == _comparable(tmp_path / "all" / "hierfedcea-full-seed0")
 
 
 def test_fedper_never_sends_its_personal_layer(tmp_path):
