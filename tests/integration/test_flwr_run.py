@@ -11,15 +11,20 @@ import os
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from hierfedcea.config import RunConfig, to_run_config, with_overrides
+from hierfedcea.config import to_run_config
+from hierfedcea.core import StrategyState
 from hierfedcea.launch import LocalSuperLink, console_script, flwr_run
+from hierfedcea.model import PAPER_TIER_MAP, state_arrays
 from hierfedcea.results import read_final, read_rounds
+from hierfedcea.strategies.registry import initial_model
+from tests.runconfig import small_config
 
 ROOT = Path(__file__).resolve().parents[2]
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(600)]
+pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(600)]
 
 
 def _alive(pid: int) -> bool:
@@ -30,10 +35,23 @@ def _alive(pid: int) -> bool:
     return True
 
 
+#: Metrics that are legitimately missing (NaN, written as null): no VPD-target step fell
+#: inside a short evaluation window, so there is no overshoot to measure.
+MAY_BE_MISSING = {"eval.overshoot_pct", "overshoot_pct"}
+
+
+def _assert_finite(per_facility: dict[str, dict[str, object]]) -> None:
+    for fid, metrics in per_facility.items():
+        for key, value in metrics.items():
+            if value is None and key in MAY_BE_MISSING:
+                continue
+            assert isinstance(value, int | float), (fid, key, value)
+            assert np.isfinite(value), (fid, key, value)
+
+
 def test_flwr_run_simulation_end_to_end(tmp_path: Path):
     out = tmp_path / "out"
-    cfg = with_overrides(
-        RunConfig(),
+    cfg = small_config(
         {
             "num-facilities": 3,
             "num-server-rounds": 3,
@@ -41,7 +59,7 @@ def test_flwr_run_simulation_end_to_end(tmp_path: Path):
             "eval.round-hours": 1.0,
             "eval.final-days": 0.25,
             "output-dir": str(out),
-        },
+        }
     )
     link = LocalSuperLink(tmp_path / "flwr-home")
     with link:
@@ -80,3 +98,25 @@ def test_flwr_run_simulation_end_to_end(tmp_path: Path):
     runs = json.loads(listed.stdout)["runs"]
     assert len(runs) == 1
     assert "finished:completed" in json.dumps(runs[0]).lower()
+    # what the run did, not only its shape
+    for r in rounds:
+        _assert_finite(r["facilities"])
+        assert r["aggregated"]["accepted"] == 3, r["strategy"]["outcomes"]
+        assert r["aggregated"]["rejected"] == 0
+        assert all(o["accepted"] for o in r["strategy"]["outcomes"])
+        assert r["replies"] == r["messages_sent"] == 3
+    _assert_finite(final["facilities"])
+    assert final["missing_replies"] == 0
+    assert rounds[-1]["facilities"]["F00"]["local-steps"] == 3 * cfg.training.local_steps
+
+    def fleet_loss(r: dict) -> float:
+        return float(np.mean([m["train-loss"] for m in r["facilities"].values()]))
+
+    assert fleet_loss(rounds[-1]) < fleet_loss(rounds[0])
+    # the global tier the server ends with moved away from the round-0 model
+    state = StrategyState.load(out / "checkpoint" / "hierfedcea-state.npz")
+    assert state.round == 3
+    start = state_arrays(initial_model(cfg))
+    assert set(state.global_tier) == set(PAPER_TIER_MAP.names("global"))
+    moved = max(float(np.abs(state.global_tier[n] - start[n]).max()) for n in state.global_tier)
+    assert moved > 1e-4

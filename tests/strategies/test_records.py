@@ -6,10 +6,10 @@ import io
 
 import numpy as np
 import pytest
-from flwr.app import Array, ArrayRecord
+from flwr.app import Array, ArrayRecord, MetricRecord, RecordDict
 
 from hierfedcea.errors import ReplyRejectedError
-from hierfedcea.strategies.records import arrays_to_record, record_to_arrays
+from hierfedcea.strategies.records import arrays_to_record, record_to_arrays, weighted_metrics
 
 CASES = [
     np.arange(12, dtype=np.float32).reshape(3, 4),
@@ -57,3 +57,31 @@ def test_lying_shape_is_not_trusted() -> None:
     body = arrays_to_record({"a": np.ones((2, 2), dtype=np.float32)})["a"]
     array = Array("float32", (4,), "numpy.ndarray", body.data)
     assert record_to_arrays(ArrayRecord({"a": array}))["a"].shape == (2, 2)
+
+
+def _content(**metrics: float) -> RecordDict:
+    return RecordDict({"metrics": MetricRecord(dict(metrics))})
+
+
+def test_weighted_metrics_is_np_average_over_keys_every_good_content_has() -> None:
+    contents = [
+        _content(**{"num-examples": 100.0, "loss": 1.0, "rmse": 0.2, "extra": 5.0}),
+        _content(**{"num-examples": 300.0, "loss": 2.0, "rmse": 0.4}),
+        _content(**{"num-examples": 50.0, "loss": 4.0, "rmse": float("nan")}),
+        _content(**{"num-examples": 0.0, "loss": 1e6, "rmse": 1e6}),  # no weight: skipped
+        _content(**{"num-examples": float("nan"), "loss": 1e6, "rmse": 1e6}),  # skipped
+        _content(loss=1e6, rmse=1e6),  # no weight at all: skipped
+    ]
+    out = weighted_metrics(contents)
+    w = [100.0, 300.0, 50.0]
+    assert out["loss"] == pytest.approx(np.average([1.0, 2.0, 4.0], weights=w), rel=1e-12)
+    assert out["num-examples"] == pytest.approx(450.0)
+    assert "extra" not in out  # not every content has it
+    assert "rmse" not in out  # a NaN in one good content: no mean is reported
+    assert set(out) == {"loss", "num-examples"}
+    assert weighted_metrics([]) == {}
+    assert weighted_metrics([_content(loss=1.0)]) == {}
+    assert weighted_metrics([_content(w=2.0, x=1.0), _content(w=6.0, x=3.0)], "w") == {
+        "x": pytest.approx(2.5),
+        "w": 8.0,
+    }
