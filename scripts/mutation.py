@@ -50,7 +50,7 @@ class Outcome:
     """What the tests said about a mutant."""
 
     mutant: Mutant
-    status: str  # "killed", "survived", "timeout", "bad-pattern"
+    status: str  # "killed", "survived", "timeout", "error" (pytest exit >= 2), "bad-pattern"
     seconds: float
     detail: str = ""
 
@@ -147,7 +147,8 @@ def run_one(copy: Path, mutant: Mutant, timeout: float) -> Outcome:
     seconds = time.perf_counter() - t0
     if code is None:
         return Outcome(mutant, "timeout", seconds, tail)
-    return Outcome(mutant, "survived" if code == 0 else "killed", seconds, tail)
+    status = {0: "survived", 1: "killed"}.get(code, "error")  # 1: tests failed
+    return Outcome(mutant, status, seconds, tail)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -202,14 +203,18 @@ def main(argv: list[str] | None = None) -> int:
             m = outcome.mutant
             print(f"{outcome.status:11s} {outcome.seconds:6.1f}s  {m.id:32s} {m.file}", flush=True)
     survivors = [o for o in outcomes if o.status in ("survived", "bad-pattern")]
+    errors = [o for o in outcomes if o.status == "error"]
     killed = sum(o.status in ("killed", "timeout") for o in outcomes)
-    print(f"\n{killed} of {len(outcomes)} mutants killed")
+    print(f"\n{killed} of {len(outcomes)} mutants killed by failing tests")
+    if errors:  # pytest could not run: the mutant (or the selection) is broken, not caught
+        print("ERRORS (pytest exit >= 2: check that the mutant is valid code):")
+        for o in errors:
+            print(f"  {o.mutant.id} ({o.mutant.file}): {o.detail}")
     if survivors:
         print("SURVIVORS:")
         for o in survivors:
             print(f"  {o.mutant.id} ({o.status}, {o.mutant.file}): {o.mutant.why} {o.detail}")
-        return 1
-    return 0
+    return 1 if survivors or errors else 0
 
 
 if __name__ == "__main__":

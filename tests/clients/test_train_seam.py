@@ -150,13 +150,17 @@ def test_reply_is_E_steps_from_the_sent_parameters_and_the_kept_local_tier(tiny,
 def test_the_proximal_term_pulls_toward_the_sent_model_by_the_closed_form_amount(tiny):
     """Two steps: theta_1 = theta_0 - lr g(theta_0) whatever mu is, and theta_2 = theta_1 -
     lr g(theta_1) - lr mu (theta_1 - theta_0). So reply(E=2, mu) - reply(E=2, 0) is exactly
-    -lr mu (reply(E=1) - sent) on the shared tiers, for any model and loss."""
+    -lr mu (reply(E=1) - sent) on the shared tiers, for any model and loss, and the local
+    tier (no proximal reference) ends the same for every mu."""
     replies: dict[tuple[int, float], Arrays] = {}
+    kept: dict[tuple[int, float], Arrays] = {}
     mu = 2.0
     for steps, m in ((1, 0.0), (2, 0.0), (2, mu)):
         cfg = small_config(BASE, **{"training.local-steps": steps})
         sent = sent_parameters(cfg, 1)
-        replies[steps, m] = send(make_grid(cfg), 1, sent, 1, m)
+        grid = make_grid(cfg)
+        replies[steps, m] = send(grid, 1, sent, 1, m)
+        kept[steps, m] = load_state(grid.contexts[1], 0).local
     pulled, free, first = replies[2, mu], replies[2, 0.0], replies[1, 0.0]
     for name in SHARED:
         first_step = first[name].astype(np.float64) - sent[name]
@@ -164,6 +168,10 @@ def test_the_proximal_term_pulls_toward_the_sent_model_by_the_closed_form_amount
         np.testing.assert_allclose(
             pulled[name].astype(np.float64) - free[name], -LR * mu * first_step, atol=1e-6
         )
+    # the local tier has no proximal term: it takes the same two steps whatever mu is
+    for name in LOCAL:
+        assert np.abs(kept[1, 0.0][name] - kept[2, 0.0][name]).max() > 1e-3, name  # it moves
+        np.testing.assert_allclose(kept[2, mu][name], kept[2, 0.0][name], atol=1e-6)
     distance = {
         k: np.sqrt(sum(((r[n] - sent[n]).astype(np.float64) ** 2).sum() for n in SHARED))
         for k, r in replies.items()
