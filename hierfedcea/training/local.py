@@ -244,6 +244,50 @@ class LocalTrainer:
         server_round : int
             Server round number; needed in ``"facility"`` mode with participation < 1.
         """
+        x, y, ledger = self.open_round(X, Y, steps=steps, ledger=ledger, server_round=server_round)
+        n = int(x.shape[0])
+        source = self.random_source(generator)
+        gen = generator if generator is not None else getattr(source, "generator", None)
+        q = min(1.0, self.batch_size / n)
+        divisor = q * n
+        ref = self.reference(prox_ref)
+        loss_total = torch.zeros((), dtype=x.dtype)
+        sizes: list[int] = []
+        for _ in range(steps):
+            idx = self._batch(source, gen, n, q)
+            losses = self.step(x.index_select(0, idx), y.index_select(0, idx), source, divisor, ref)
+            loss_total += losses.sum()
+            sizes.append(int(idx.numel()))
+        norms: dict[str, float] = {}
+        if self.mode == "facility" and self.plan is not None and self.plan.noise is not None:
+            norms = self._release(dict(self.model.named_parameters()), ref, source)
+        return self.close_round(
+            ledger,
+            steps=steps,
+            sizes=sizes,
+            loss_total=float(loss_total),
+            sampling_rate=q,
+            server_round=server_round,
+            account_spend=account_spend,
+            update_norms=norms,
+        )
+
+    # ------------------------------------------------------------------ round bookkeeping
+    def random_source(self, generator: torch.Generator | None) -> RandomSource:
+        """The round's source of sampling and noise: seeded by ``generator`` or secure."""
+        secure = bool(self.plan is not None and self.plan.config.secure_rng)
+        return make_random_source(secure=secure, generator=generator)
+
+    def open_round(
+        self,
+        X: ArrayLike,
+        Y: ArrayLike,
+        *,
+        steps: int,
+        ledger: PrivacyLedger | None,
+        server_round: int,
+    ) -> tuple[torch.Tensor, torch.Tensor, PrivacyLedger | None]:
+        """Check a round's inputs; return ``(x, y, ledger)`` (the ledger opened, DP modes)."""
         if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
             raise ConfigError(f"steps must be an int >= 0. Found {steps!r}")
         dtype = self.params[0].dtype
@@ -260,45 +304,47 @@ class LocalTrainer:
             ledger = None
         if self.mode == "sample" and plan is not None:
             plan.config.check_delta(n)
-        secure = bool(plan is not None and plan.config.secure_rng)
-        source = make_random_source(secure=secure, generator=generator)
-        gen = generator if generator is not None else getattr(source, "generator", None)
-        q = min(1.0, self.batch_size / n)
-        divisor = q * n
-        ref = self.reference(prox_ref)
-        loss_total = torch.zeros((), dtype=dtype)
-        sizes: list[int] = []
-        for _ in range(steps):
-            idx = self._batch(source, gen, n, q)
-            losses = self.step(x.index_select(0, idx), y.index_select(0, idx), source, divisor, ref)
-            loss_total += losses.sum()
-            sizes.append(int(idx.numel()))
-        norms: dict[str, float] = {}
-        if self.mode == "facility" and plan is not None and plan.noise is not None:
-            norms = self._release(ref, source)
-        seen = sum(sizes)
+        return x, y, ledger
+
+    def close_round(
+        self,
+        ledger: PrivacyLedger | None,
+        *,
+        steps: int,
+        sizes: Sequence[int],
+        loss_total: float,
+        sampling_rate: float,
+        server_round: int,
+        account_spend: bool,
+        update_norms: Mapping[str, float],
+    ) -> LocalTrainResult:
+        """Record the round in the ledger (DP modes) and describe it."""
+        plan = self.plan
         spend = None
         if ledger is not None and plan is not None:
             ledger = plan.record_round(
-                ledger, sampling_rate=q, steps=steps, server_round=server_round
+                ledger, sampling_rate=sampling_rate, steps=steps, server_round=server_round
             )
             spend = plan.spend(ledger, self.accountants) if account_spend else None
+        seen = sum(sizes)
         return LocalTrainResult(
             steps=steps,
             examples_seen=seen,
-            mean_loss=float(loss_total) / seen if seen else math.nan,
+            mean_loss=loss_total / seen if seen else math.nan,
             batch_sizes=tuple(sizes),
-            sampling_rate=q,
+            sampling_rate=sampling_rate,
             ledger=ledger,
             spend=spend,
-            update_norms=norms,
+            update_norms=dict(update_norms),
         )
 
     @torch.no_grad()
-    def _release(self, ref: torch.Tensor, source: RandomSource) -> dict[str, float]:
+    def _release(
+        self, named: Mapping[str, torch.Tensor], ref: torch.Tensor, source: RandomSource
+    ) -> dict[str, float]:
+        """Facility-level DP: clip and noise the round's update of ``named`` in place."""
         assert self.plan is not None
         assert self.plan.noise is not None
-        named = dict(self.model.named_parameters())
         refs = dict(zip(self.names, torch.split(ref, self._sizes), strict=True))
         reference = {n: refs[n].view(named[n].shape) for n in self.names}
         release = privatize_update(
