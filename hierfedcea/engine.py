@@ -27,6 +27,7 @@ from flwr.serverapp import Grid
 from flwr.serverapp.strategy import Strategy
 from flwr.supercore import log
 
+from hierfedcea.bundle import bundle_messages, split_reply
 from hierfedcea.results import JobRecorder, fleet_summary
 from hierfedcea.strategies.records import config_str, content_bytes, metrics_to_dict
 
@@ -149,6 +150,10 @@ class MultiplexRunner:
         workers and keeps only the context that comes back last.
     progress : callable, optional
         ``f(round, max_round, jobs, seconds)`` called after each round (progress display).
+    bundle : bool
+        With several jobs, send each node one message per round carrying all the jobs'
+        messages (:mod:`hierfedcea.bundle`; the ClientApp must understand bundles, as this
+        project's does) instead of one message per job.
     """
 
     def __init__(
@@ -162,6 +167,7 @@ class MultiplexRunner:
         bytes_every: int = 1,
         window: int = 1,
         progress: Callable[[int, int, Sequence[Job], float], None] | None = None,
+        bundle: bool = False,
     ) -> None:
         names = [j.name for j in jobs]
         if len(set(names)) != len(names):
@@ -176,6 +182,7 @@ class MultiplexRunner:
             raise ValueError(f"window must be >= 1. Found {window!r}")
         self.window = window
         self.progress = progress
+        self.bundle = bundle
         self._timing: dict[str, dict[str, float]] = {}
 
     # ------------------------------------------------------------------ exchange
@@ -282,15 +289,36 @@ class MultiplexRunner:
             sent[job.name] = msgs
             self._timing[job.name] = {"configure_s": time.perf_counter() - t0}
         t0 = time.perf_counter()
-        replies = self.exchange([m for msgs in sent.values() for m in msgs])
+        if self.bundle and len(sent) > 1:
+            by_job = self._exchange_bundled(jobs, sent)
+        else:
+            replies = self.exchange([m for msgs in sent.values() for m in msgs])
+            by_job = {
+                name: [
+                    replies[m.metadata.message_id] for m in msgs if m.metadata.message_id in replies
+                ]
+                for name, msgs in sent.items()
+            }
         exchange_s = time.perf_counter() - t0
         for timing in self._timing.values():
             timing["exchange_s"] = exchange_s
-        by_job = {
-            name: [replies[m.metadata.message_id] for m in msgs if m.metadata.message_id in replies]
-            for name, msgs in sent.items()
-        }
         return sent, by_job
+
+    def _exchange_bundled(
+        self, jobs: Sequence[Job], sent: dict[str, list[Message]]
+    ) -> dict[str, list[Message]]:
+        """Exchange one bundle per node (:mod:`hierfedcea.bundle`); split replies by job."""
+        index = {j.name: j.index for j in jobs}
+        name_of = {j.index: j.name for j in jobs}
+        bundles = bundle_messages([(index[n], m) for n, msgs in sent.items() for m in msgs])
+        replies = self.exchange([b.message for b in bundles])
+        by_job: dict[str, list[Message]] = {name: [] for name in sent}
+        for b in bundles:
+            reply = replies.get(b.message.metadata.message_id)
+            if reply is not None:
+                for job, part in split_reply(b, reply).items():
+                    by_job[name_of[job]].append(part)
+        return by_job
 
     # ------------------------------------------------------------------ rounds
     def run(self) -> None:

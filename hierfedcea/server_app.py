@@ -166,6 +166,7 @@ def run_jobs(
         bytes_every=cfg.engine.bytes_every,
         window=cfg.engine.window,
         progress=printer,
+        bundle=cfg.engine.bundle,
     )
     t0 = time.perf_counter()
     runner.run()

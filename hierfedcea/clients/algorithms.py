@@ -46,7 +46,7 @@ from hierfedcea.strategies.registry import initial_model
 from hierfedcea.tiers import SHARED_TIERS, Tier, TierMap, record_key
 from hierfedcea.training import LocalTrainer, LocalTrainResult
 
-__all__ = ["Call", "TieredClient", "local_data", "trainer_for"]
+__all__ = ["Call", "TieredClient", "TrainRound", "local_data", "trainer_for"]
 
 Arrays = dict[str, NDArray[Any]]
 MetricValue = int | float | list[int] | list[float]
@@ -123,6 +123,34 @@ def planning_examples(call: Call) -> int:
             call.cfg, call.index, min(cs.days_per_round, call.cfg.fleet.data_days)
         ).num_train
     return facility_data(call.cfg, call.index).num_train
+
+
+@dataclass
+class TrainRound:
+    """A TRAIN message between :meth:`TieredClient.begin_train` and ``finish_train``.
+
+    Attributes
+    ----------
+    call : Call
+        The message.
+    t0 : float
+        When handling began (``time.perf_counter``).
+    fs : FacilityState
+        The job's facility state (updated by ``finish_train``).
+    received : dict
+        The received shared-tier parameters by name.
+    start : dict
+        The model the local round starts from (received tiers + the local tier).
+    metrics : dict
+        The reply's metrics so far (the per-round evaluation).
+    """
+
+    call: Call
+    t0: float
+    fs: FacilityState
+    received: Arrays
+    start: Arrays
+    metrics: dict[str, float]
 
 
 # ---------------------------------------------------------------------------- shared caches
@@ -228,10 +256,17 @@ class TieredClient:
 
     def train(self, call: Call) -> RecordDict:
         """Handle a TRAIN message."""
+        begun = self.begin_train(call)
+        trainer = self.trainer(call)
+        trainer.load(begun.start)
+        result, extra_records = self.local_round(call, trainer, begun.fs, begun.received)
+        return self.finish_train(begun, result, state_arrays(trainer.model), extra_records)
+
+    def begin_train(self, call: Call) -> TrainRound:
+        """A TRAIN message up to the local round: state, received tiers, per-round evaluation."""
         t0 = time.perf_counter()
         fs = load_state(call.context, call.job)
         received = received_parameters(call.msg.content.array_records["arrays"])
-        data = local_data(call)
         metrics: dict[str, float] = {}
         if call.cfg.eval.round_hours > 0:
             deployed = self.deployed(call, fs, received)
@@ -244,19 +279,25 @@ class TieredClient:
                 final=False,
             )
             metrics.update({f"eval.{k}": evals[k] for k in ROUND_METRICS if k in evals})
-        trainer = self.trainer(call)
-        trainer.load(self._full(call, fs, received))
-        result, extra_records = self.local_round(call, trainer, fs, received)
-        new = state_arrays(trainer.model)
-        tier_map = call.tier_map
-        fs.local = {n: new[n] for n in tier_map.names(Tier.LOCAL)}
+        return TrainRound(call, t0, fs, received, self._full(call, fs, received), metrics)
+
+    def finish_train(
+        self,
+        begun: TrainRound,
+        result: LocalTrainResult,
+        new: Mapping[str, NDArray[Any]],
+        extra_records: Mapping[str, ArrayRecord] | None = None,
+    ) -> RecordDict:
+        """A TRAIN message after the local round: keep the local tier and ledger, reply."""
+        call, fs, metrics = begun.call, begun.fs, begun.metrics
+        fs.local = {n: np.asarray(new[n]) for n in call.tier_map.names(Tier.LOCAL)}
         fs.local_steps += result.steps
         fs.rounds += 1
         fs.ledger = result.ledger
         save_state(call.context, call.job, fs)
-        arrays = self._reply_arrays(call, received, new)
-        metrics.update(self._train_metrics(call, data.num_train, fs, result))
-        metrics["client-seconds"] = time.perf_counter() - t0
+        arrays = self._reply_arrays(call, begun.received, new)
+        metrics.update(self._train_metrics(call, local_data(call).num_train, fs, result))
+        metrics["client-seconds"] = time.perf_counter() - begun.t0
         return self._content(call, arrays, metrics, extra_records)
 
     def _reply_arrays(self, call: Call, received: Arrays, new: Mapping[str, Any]) -> ArrayRecord:

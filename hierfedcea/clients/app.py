@@ -15,8 +15,10 @@ import torch
 from flwr.app import Context, Message, RecordDict
 from flwr.clientapp import ClientApp
 
+from hierfedcea.bundle import is_bundle
 from hierfedcea.clients.algorithms import Call, TieredClient
 from hierfedcea.clients.baselines import PerFedAvgClient, ScaffoldClient
+from hierfedcea.clients.bundled import evaluate_bundle, train_bundle
 from hierfedcea.clients.facility import facility_of
 from hierfedcea.clients.protocol import FACILITY_RECORD, facility_record
 from hierfedcea.config import RunConfig, from_run_config
@@ -72,6 +74,8 @@ def _call(msg: Message, context: Context) -> tuple[Call, TieredClient]:
 @app.train()
 def train(msg: Message, context: Context) -> Message:
     """Evaluate the received model, train locally, reply with the shared tiers."""
+    if is_bundle(msg.content):  # every job's message of the round (engine.bundle)
+        return Message(train_bundle(msg, context, _call), reply_to=msg)
     call, algorithm = _call(msg, context)
     return Message(algorithm.train(call), reply_to=msg)
 
@@ -79,6 +83,8 @@ def train(msg: Message, context: Context) -> Message:
 @app.evaluate()
 def evaluate(msg: Message, context: Context) -> Message:
     """Closed-loop evaluation of the deployed model over the final horizon."""
+    if is_bundle(msg.content):
+        return Message(evaluate_bundle(msg, context, _call), reply_to=msg)
     call, algorithm = _call(msg, context)
     return Message(algorithm.evaluate(call), reply_to=msg)
 

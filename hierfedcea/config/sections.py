@@ -301,6 +301,12 @@ class EngineConfig:
         comes back last, so two messages of one facility in flight at once lose one job's
         state update (local tier, privacy ledger). Only a grid that runs a node's messages
         one after the other (a deployed SuperNode) can use more.
+    bundle : bool
+        With several jobs, one message per facility per round carries every job's message
+        (and one reply all the jobs' replies), so Flower's per-message cost is paid once per
+        facility, and the facility trains the jobs in one batched call. Results equal the
+        one-message-per-job path (False); with one message per facility in flight, no
+        ``context`` race either, whatever ``window``.
     """
 
     pull_interval: float = 0.01
@@ -308,6 +314,7 @@ class EngineConfig:
     checkpoint_every: int = 10
     bytes_every: int = 10
     window: int = 1
+    bundle: bool = True
 
     def __post_init__(self) -> None:
         require(self.pull_interval > 0, f"pull_interval must be > 0. Found {self.pull_interval!r}")

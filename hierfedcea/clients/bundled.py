@@ -1,0 +1,159 @@
+"""A facility's bundled message: every job's message of a round, the jobs trained in one call.
+
+With ``engine.bundle`` the server sends each facility one message per round carrying every
+job's message (:mod:`hierfedcea.bundle`). The facility unpacks it and handles each job as it
+would handle that job's own message, except that the local rounds of all jobs whose method
+uses the plain tiered round (HierFedCEA, FedAvg, FedProx, FedPer, Local-Only, the robust
+aggregators) run in one :func:`~hierfedcea.training.batched.train_batched` call:
+
+1. every such job's :meth:`~hierfedcea.clients.algorithms.TieredClient.begin_train` (state,
+   received tiers, per-round evaluation);
+2. one batched local round, each job with its own trainer settings, data, random source
+   (the one its one-job round would use), ledger and proximal reference;
+3. every job's :meth:`~hierfedcea.clients.algorithms.TieredClient.finish_train` (local tier,
+   ledger, reply).
+
+SCAFFOLD and Per-FedAvg change the local round (control variates, a meta-step of two
+gradient steps) and take their one-job path inside the bundle; so does any job whose trainer
+cannot be batched. A job whose handling raises gets an error entry in the bundled reply and
+the others go on, as with one message per job; if the batched call itself raises, its jobs
+are retried one by one so that only the faulty one fails.
+"""
+
+from __future__ import annotations
+
+import time
+import traceback
+from collections.abc import Callable
+from functools import partial
+from logging import ERROR
+
+from flwr.app import Context, Error, Message, MetricRecord, RecordDict
+from flwr.common.constant import ErrorCode
+from flwr.supercore import log
+
+from hierfedcea.bundle import job_message, pack, unpack
+from hierfedcea.clients.algorithms import Call, TieredClient, TrainRound, local_data
+from hierfedcea.clients.facility import train_generator
+from hierfedcea.privacy.noise import RandomSource
+from hierfedcea.training import LocalTrainer
+from hierfedcea.training.batched import BatchedJob, batchable, train_batched
+
+__all__ = ["Resolve", "evaluate_bundle", "round_source", "train_bundle"]
+
+#: ``resolve(message, context) -> (call, algorithm)``: how the ClientApp reads one job's message.
+Resolve = Callable[[Message, Context], tuple[Call, TieredClient]]
+
+Outcome = RecordDict | Error
+
+
+def round_source(call: Call, trainer: LocalTrainer) -> RandomSource:
+    """The local round's random source: the one :meth:`TieredClient.local_round` uses."""
+    return trainer.random_source(train_generator(call.cfg, call.index, call.server_round))
+
+
+def _error(job: int, err: BaseException) -> Error:
+    log(ERROR, "job %d failed at this facility:\n%s", job, traceback.format_exc())
+    return Error(code=ErrorCode.CLIENT_APP_RAISED_EXCEPTION, reason=f"{type(err).__name__}: {err}")
+
+
+def _guarded(job: int, handle: Callable[[], RecordDict]) -> Outcome:
+    try:
+        return handle()
+    except Exception as err:  # one job's fault is that job's
+        return _error(job, err)
+
+
+def _resolve_all(
+    msg: Message, context: Context, resolve: Resolve
+) -> tuple[list[int], dict[int, Outcome], dict[int, tuple[Call, TieredClient]]]:
+    """The bundle's job order, the jobs already failed, and each other job's call."""
+    parts = unpack(msg.content)
+    failed: dict[int, Outcome] = {}
+    calls: dict[int, tuple[Call, TieredClient]] = {}
+    for job, content in parts.items():
+        if isinstance(content, Error):
+            failed[job] = content
+            continue
+        try:
+            calls[job] = resolve(job_message(msg, content), context)
+        except Exception as err:
+            failed[job] = _error(job, err)
+    return list(parts), failed, calls
+
+
+def _batched(call: Call, algorithm: TieredClient) -> bool:
+    return type(algorithm) is TieredClient and batchable(algorithm.trainer(call))
+
+
+def _train_together(jobs: dict[int, tuple[Call, TieredClient]]) -> dict[int, Outcome]:
+    """Begin every job, run their local rounds in one batched call, finish every job."""
+    out: dict[int, Outcome] = {}
+    begun: dict[int, tuple[TieredClient, TrainRound, float]] = {}
+    for job, (call, algorithm) in jobs.items():
+        t0 = time.perf_counter()
+        try:
+            round_ = algorithm.begin_train(call)
+        except Exception as err:
+            out[job] = _error(job, err)
+            continue
+        begun[job] = (algorithm, round_, time.perf_counter() - t0)
+    specs = []
+    for algorithm, round_, _ in begun.values():
+        call = round_.call
+        trainer = algorithm.trainer(call)
+        data = local_data(call)
+        specs.append(
+            BatchedJob(
+                trainer,
+                round_.start,
+                data.X_train,
+                data.Y_train,
+                round_source(call, trainer),
+                steps=call.cfg.training.local_steps,
+                prox_ref=round_.received or None,
+                ledger=round_.fs.ledger,
+                server_round=call.server_round,
+            )
+        )
+    t0 = time.perf_counter()
+    try:
+        outcomes = train_batched(specs)
+    except Exception:  # find the faulty job: each on its own path
+        for job, (algorithm, round_, _) in begun.items():
+            out[job] = _guarded(job, partial(algorithm.train, round_.call))
+        return out
+    share = (time.perf_counter() - t0) / max(len(specs), 1)
+    for (job, (algorithm, round_, begin_s)), outcome in zip(begun.items(), outcomes, strict=True):
+        t1 = time.perf_counter()
+        try:
+            content = algorithm.finish_train(round_, outcome.result, outcome.params)
+        except Exception as err:
+            out[job] = _error(job, err)
+            continue
+        # this job's own handling plus its share of the batched round (not the others')
+        seconds = begin_s + share + time.perf_counter() - t1
+        metrics = content.metric_records.get("metrics")
+        if isinstance(metrics, MetricRecord):
+            metrics["client-seconds"] = seconds
+        out[job] = content
+    return out
+
+
+def train_bundle(msg: Message, context: Context, resolve: Resolve) -> RecordDict:
+    """Handle a bundled TRAIN message; return the bundled reply content."""
+    order, out, calls = _resolve_all(msg, context, resolve)
+    together = {job: c for job, c in calls.items() if _batched(*c)}
+    for job, (call, algorithm) in calls.items():
+        if job not in together:
+            out[job] = _guarded(job, partial(algorithm.train, call))
+    out.update(_train_together(together))
+    return pack({job: out[job] for job in order})
+
+
+def evaluate_bundle(msg: Message, context: Context, resolve: Resolve) -> RecordDict:
+    """Handle a bundled EVALUATE message (each job's final evaluation in turn)."""
+    order, out, calls = _resolve_all(msg, context, resolve)
+    for job, (call, algorithm) in calls.items():
+        out[job] = _guarded(job, partial(algorithm.evaluate, call))
+    return pack({job: out[job] for job in order})
