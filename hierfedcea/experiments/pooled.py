@@ -47,9 +47,11 @@ from hierfedcea.config import NON_FEDERATED_METHODS, RunConfig, to_run_config
 from hierfedcea.errors import ConfigError
 from hierfedcea.methods import tier_map_named
 from hierfedcea.model import PIDMLP, state_arrays
+from hierfedcea.privacy.noise import TorchRandom
 from hierfedcea.results import JobRecorder, atomic_write_json, fleet_summary
 from hierfedcea.strategies.registry import initial_model
 from hierfedcea.training import LocalTrainer
+from hierfedcea.training.batched import BatchedJob, train_batched
 
 __all__ = [
     "PooledBudget",
@@ -58,6 +60,7 @@ __all__ = [
     "run_pooled",
     "train_centralized",
     "train_current_tl",
+    "train_current_tl_all",
 ]
 
 Arrays = dict[str, NDArray[np.float32]]
@@ -163,13 +166,73 @@ def train_current_tl(cfg: RunConfig, index: int) -> tuple[Arrays, dict[str, floa
     return state_arrays(model), {"pretrain-loss": pre.mean_loss, "finetune-loss": fine.mean_loss}
 
 
+def train_current_tl_all(cfg: RunConfig) -> list[tuple[Arrays, dict[str, float]]]:
+    """Current-TL's model of every facility, the K models trained as one batch.
+
+    The same as :func:`train_current_tl` for each facility (same budget, data, random draws
+    and SGD; a test checks it), with the K pre-trainings in one
+    :func:`~hierfedcea.training.batched.train_batched` call (facility k's rows of the pooled
+    set left out by row index, not copied) and the K fine-tunings in another.
+
+    Returns
+    -------
+    list of (arrays, info)
+        In facility order, as :func:`train_current_tl` returns them.
+    """
+    k = cfg.fleet.num_facilities
+    budget = pooled_budget(cfg)
+    parts = [facility_data(cfg, i) for i in range(k)]
+    X, Y = pooled_training_set(cfg, range(k))
+    bounds = np.cumsum([0] + [p.num_train for p in parts])
+    everything = torch.arange(int(bounds[-1]))
+
+    def others(i: int) -> torch.Tensor:
+        if k == 1:
+            return everything
+        return torch.cat([everything[: bounds[i]], everything[bounds[i + 1] :]])
+
+    start = state_arrays(initial_model(cfg))
+    trainer = _trainer(cfg, initial_model(cfg))  # settings only: train_batched keeps the models
+
+    def source(i: int, purpose: int) -> TorchRandom:
+        return TorchRandom(_generator(cfg, i, purpose))
+
+    pre = train_batched(
+        [
+            BatchedJob(
+                trainer, start, X, Y, source(i, _PRETRAIN), budget.pretrain_steps, rows=others(i)
+            )
+            for i in range(k)
+        ]
+    )
+    fine = train_batched(
+        [
+            BatchedJob(
+                trainer,
+                pre[i].params,
+                parts[i].X_train,
+                parts[i].Y_train,
+                source(i, _FINETUNE),
+                budget.finetune_steps,
+            )
+            for i in range(k)
+        ]
+    )
+    return [
+        (f.params, {"pretrain-loss": p.result.mean_loss, "finetune-loss": f.result.mean_loss})
+        for p, f in zip(pre, fine, strict=True)
+    ]
+
+
 # ---------------------------------------------------------------------------- tasks
 def _one_thread() -> None:
     if torch.get_num_threads() != 1:
         torch.set_num_threads(1)  # a 36-parameter model: threads only add overhead
 
 
-def _evaluate(cfg: RunConfig, index: int, arrays: Arrays) -> dict[str, float]:
+def _evaluate(
+    cfg: RunConfig, index: int, arrays: Arrays, info: dict[str, float] | None = None
+) -> dict[str, float]:
     _one_thread()
     t0 = time.perf_counter()
     metrics = evaluate_model(
@@ -182,6 +245,7 @@ def _evaluate(cfg: RunConfig, index: int, arrays: Arrays) -> dict[str, float]:
     )
     metrics["num-examples"] = float(facility_data(cfg, index).num_train)
     metrics["client-seconds"] = time.perf_counter() - t0
+    metrics.update(info or {})
     return metrics
 
 
@@ -190,12 +254,9 @@ def _centralized_task(cfg: RunConfig) -> tuple[Arrays, float]:
     return train_centralized(cfg)
 
 
-def _current_tl_task(cfg: RunConfig, index: int) -> dict[str, float]:
+def _current_tl_task(cfg: RunConfig) -> list[tuple[Arrays, dict[str, float]]]:
     _one_thread()
-    arrays, info = train_current_tl(cfg, index)
-    metrics = _evaluate(cfg, index, arrays)
-    metrics.update(info)
-    return metrics
+    return train_current_tl_all(cfg)
 
 
 class _Inline:
@@ -277,6 +338,11 @@ def run_pooled(cfg: RunConfig, *, output_dir: Path, workers: int = 1, echo: bool
             for label, job, _ in jobs
             if job.strategy.name == "centralized"
         }
+        transfer = {  # every facility's Current-TL model of a job in one batched task
+            label: pool.submit(_current_tl_task, job)
+            for label, job, _ in jobs
+            if job.strategy.name == "current-tl"
+        }
         tasks: dict[str, dict[str, Future[Any]]] = {}
         extra: dict[str, dict[str, Any]] = {}
         for label, job, _ in jobs:
@@ -288,8 +354,9 @@ def run_pooled(cfg: RunConfig, *, output_dir: Path, workers: int = 1, echo: bool
                     fid: pool.submit(_evaluate, job, i, arrays) for i, fid in enumerate(ids)
                 }
             else:
+                models = transfer[label].result()
                 tasks[label] = {
-                    fid: pool.submit(_current_tl_task, job, i) for i, fid in enumerate(ids)
+                    fid: pool.submit(_evaluate, job, i, *models[i]) for i, fid in enumerate(ids)
                 }
         for index, (label, job, directory) in enumerate(jobs):
             t0 = time.perf_counter()

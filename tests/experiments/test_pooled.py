@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -16,6 +17,7 @@ from hierfedcea.experiments.pooled import (
     run_pooled,
     train_centralized,
     train_current_tl,
+    train_current_tl_all,
 )
 from hierfedcea.results import read_final
 
@@ -82,6 +84,30 @@ def test_current_tl_never_pretrains_on_the_target_facility(monkeypatch, one_torc
     assert seen == [[0, 2]]
     assert info["pretrain-loss"] < 100.0  # the poisoned labels never entered pre-training
     assert info["finetune-loss"] > 1e6  # ... and fine-tuning used exactly those data
+
+
+def test_current_tl_batched_equals_each_facility_trained_alone(one_torch_thread):
+    cfg = small(strategy="current-tl")
+    batched = train_current_tl_all(cfg)
+    assert len(batched) == 3
+    for index, (arrays, info) in enumerate(batched):
+        alone, alone_info = train_current_tl(cfg, index)
+        for name, value in alone.items():
+            np.testing.assert_allclose(arrays[name], value, rtol=1e-4, atol=1e-5, err_msg=name)
+        assert info["pretrain-loss"] == pytest.approx(alone_info["pretrain-loss"], rel=1e-5)
+        assert info["finetune-loss"] == pytest.approx(alone_info["finetune-loss"], rel=1e-5)
+
+
+def test_current_tl_batched_leaves_each_target_out_of_its_pretraining(
+    monkeypatch, one_torch_thread
+):
+    cfg = small(strategy="current-tl")
+    _poison(monkeypatch, target=1)
+    infos = [info for _, info in train_current_tl_all(cfg)]
+    assert infos[1]["pretrain-loss"] < 100.0  # facility 1's poisoned rows were left out
+    assert infos[1]["finetune-loss"] > 1e6
+    assert infos[0]["pretrain-loss"] > 1e6  # ... and the others pre-trained on them
+    assert infos[2]["pretrain-loss"] > 1e6
 
 
 def test_centralized_pools_every_facility(monkeypatch, one_torch_thread):
