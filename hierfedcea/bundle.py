@@ -53,7 +53,7 @@ def _prefix(job: int) -> str:
 
 def is_bundle(content: RecordDict) -> bool:
     """Whether ``content`` is a bundle of several jobs' records."""
-    return BUNDLE_RECORD in content.config_records
+    return isinstance(content.get(BUNDLE_RECORD), ConfigRecord)
 
 
 def pack(contents: Mapping[int, RecordDict | Error]) -> RecordDict:
@@ -90,7 +90,9 @@ def unpack(content: RecordDict) -> dict[int, RecordDict | Error]:
     """
     if not is_bundle(content):
         raise ConfigError("not a bundle: no 'bundle' ConfigRecord")
-    jobs = content.config_records[BUNDLE_RECORD].get("jobs", [])
+    marker = content[BUNDLE_RECORD]
+    assert isinstance(marker, ConfigRecord)
+    jobs = marker.get("jobs", [])
     if not isinstance(jobs, list) or not all(isinstance(j, int) for j in jobs):
         raise ConfigError(f"a bundle's jobs must be a list of ints. Found {jobs!r}")
     out: dict[int, RecordDict | Error] = {int(j): RecordDict() for j in jobs}

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from flwr.app import ConfigRecord, Context
+from flwr.app import ConfigRecord, Context, RecordDict
 from numpy.typing import NDArray
 
 from hierfedcea.privacy.ledger import PrivacyLedger
@@ -78,12 +78,22 @@ def _unpack(record: ConfigRecord | None) -> Arrays:
     return out
 
 
+def _config(state: RecordDict, key: str) -> ConfigRecord | None:
+    """``state[key]`` if it is a ConfigRecord, in one lookup.
+
+    ``state.config_records`` rebuilds a view of every record: O(jobs) per call when the
+    state holds many jobs' records.
+    """
+    record = state.get(key)
+    return record if isinstance(record, ConfigRecord) else None
+
+
 def load_state(context: Context, job: int) -> FacilityState:
     """The facility's state for ``job`` (empty on first contact)."""
     state = context.state
-    local = state.config_records.get(_key(job, "local"))
-    extra = state.config_records.get(_key(job, "extra"))
-    meta = state.config_records.get(_key(job, "meta"))
+    local = _config(state, _key(job, "local"))
+    extra = _config(state, _key(job, "extra"))
+    meta = _config(state, _key(job, "meta"))
     ledger = None
     if meta is not None and str(meta.get("ledger", "")):
         ledger = PrivacyLedger.from_dict(json.loads(str(meta["ledger"])))
