@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from hierfedcea.clients.datacache import cached_arrays
 from hierfedcea.config import RunConfig
 from hierfedcea.errors import ConfigError
 from hierfedcea.model import PIDMLP, paper_view
@@ -88,7 +89,7 @@ def _tensor(a: NDArray[np.floating]) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
 
 
-@lru_cache(maxsize=256)
+@lru_cache(maxsize=2048)  # a sweep of 35 seeds x 30 facilities: ~0.4 MB each
 def _data(
     num_facilities: int,
     heterogeneity: str,
@@ -96,16 +97,22 @@ def _data(
     index: int,
     days: float,
     val_fraction: float,
+    cache: str = "",
 ) -> FacilityData:
-    fleet = _fleet(num_facilities, heterogeneity, seed)
-    dataset = make_dataset(fleet[index], days=days, seed=derived_seed(seed, index, _DATA))
-    train, val = dataset.split(val_fraction)
-    return FacilityData(
-        _tensor(scale_features(train.X)),
-        _tensor(scale_gains(train.Y)),
-        _tensor(scale_features(val.X)),
-        _tensor(scale_gains(val.Y)),
-    )
+    def build() -> dict[str, NDArray[np.floating]]:
+        fleet = _fleet(num_facilities, heterogeneity, seed)
+        dataset = make_dataset(fleet[index], days=days, seed=derived_seed(seed, index, _DATA))
+        train, val = dataset.split(val_fraction)
+        return {
+            "X_train": scale_features(train.X),
+            "Y_train": scale_gains(train.Y),
+            "X_val": scale_features(val.X),
+            "Y_val": scale_gains(val.Y),
+        }
+
+    key = (num_facilities, heterogeneity, seed, index, days, val_fraction)
+    arrays = cached_arrays(cache, ("facility-data", *key), build) if cache else build()
+    return FacilityData(*(_tensor(arrays[k]) for k in ("X_train", "Y_train", "X_val", "Y_val")))
 
 
 def facility_data(cfg: RunConfig, index: int, days: float | None = None) -> FacilityData:
@@ -118,6 +125,7 @@ def facility_data(cfg: RunConfig, index: int, days: float | None = None) -> Faci
         index,
         float(cfg.fleet.data_days if days is None else days),
         float(cfg.fleet.val_fraction),
+        cfg.fleet.dataset_cache,
     )
 
 

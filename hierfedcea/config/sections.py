@@ -60,12 +60,18 @@ class FleetConfig:
         Length of each facility's local data window, days (paper: 10).
     val_fraction : float
         Time-ordered share of the window held out for validation.
+    dataset_cache : str
+        Directory where facility datasets, once built by any process, are kept for every
+        other process of the machine (:mod:`hierfedcea.clients.datacache`; scratch space for
+        runs of one code version, e.g. a benchmark); empty: none, each process builds its
+        own.
     """
 
     num_facilities: int = 30
     heterogeneity: str = "full"
     data_days: float = 10.0
     val_fraction: float = 0.2
+    dataset_cache: str = ""
 
     def __post_init__(self) -> None:
         require(
