@@ -64,17 +64,22 @@ class PIDMLP(torch.nn.Module):
 
     def loss(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         """Mean squared error of the batch (hierfedcea's per-example MSE, averaged)."""
-        per_example = (self(x) - y).square().mean(dim=1)
+        per_example: torch.Tensor = (self(x) - y).square().mean(dim=1)
         self.loss_sum = self.loss_sum + per_example.detach().sum()
         self.loss_count += int(x.shape[0])
         return per_example.mean()
 
-    def metrics(self, x: torch.Tensor, y: torch.Tensor, eval: bool = False) -> dict:
+    def metrics(
+        self,
+        x: torch.Tensor,
+        y: torch.Tensor,
+        eval: bool = False,
+    ) -> dict[str, object]:
         """No evaluation metrics: the sweep trains only."""
         return {}
 
 
-class LastRoundLoss(TrainingProcessCallback):
+class LastRoundLoss(TrainingProcessCallback):  # type: ignore[misc]
     """Keep the mean training loss of each central iteration's local batches."""
 
     def __init__(self, module: PIDMLP) -> None:
@@ -89,7 +94,7 @@ class LastRoundLoss(TrainingProcessCallback):
         return False, Metrics()
 
 
-def run_job(path: Path, args: argparse.Namespace, out_dir: Path) -> dict:
+def run_job(path: Path, args: argparse.Namespace, out_dir: Path) -> dict[str, object]:
     data = np.load(path)
     facilities = sorted(int(k.split("/")[1]) for k in data.files if k.startswith("X/"))
     xs = {k: torch.from_numpy(data[f"X/{k}"]) for k in facilities}
@@ -136,7 +141,7 @@ def run_job(path: Path, args: argparse.Namespace, out_dir: Path) -> dict:
         callbacks=[tracker],
     )
     final = out_dir / f"{path.stem}-final.npz"
-    np.savez(final, **{n: p.detach().numpy() for n, p in module.named_parameters()})
+    np.savez(final, **{n: p.detach().numpy() for n, p in module.named_parameters()})  # type: ignore[arg-type]
     return {"job": path.stem, "last_round_loss": tracker.per_round[-1], "final": str(final)}
 
 

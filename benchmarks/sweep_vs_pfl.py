@@ -191,7 +191,9 @@ def main() -> None:
     parser.add_argument("--facilities", type=int, default=30)
     parser.add_argument("--procs", type=int, default=os.cpu_count() or 1, help="pfl processes")
     parser.add_argument("--no-bundle", action="store_true", help="(a) with one message per job")
-    parser.add_argument("--keep", type=Path, help="keep the work directory here")
+    parser.add_argument(
+        "--keep", type=Path, help="keep the work directory here (and reuse its exported data)"
+    )
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="sweep-vs-pfl-") as tmp:
         work = args.keep.resolve() if args.keep else Path(tmp)
@@ -201,7 +203,11 @@ def main() -> None:
         )
         pfl_python()  # before any timing
         t0 = time.perf_counter()
-        paths = export(cfg, work / "data", args.procs)
+        paths = [work / "data" / f"{name}.npz" for name, _ in cfg.job_entries()]
+        if args.keep and all(p.exists() for p in paths):  # a kept directory's export
+            print(f"reusing the {len(paths)} jobs' exported datasets in {work}", flush=True)
+        else:
+            paths = export(cfg, work / "data", args.procs)
         export_s = time.perf_counter() - t0
         print(f"exported {len(paths)} jobs' datasets for pfl in {export_s:.0f} s", flush=True)
         ours = run_ours(cfg, work)
