@@ -83,7 +83,11 @@ def _resolve_all(
 
 
 def _batched(call: Call, algorithm: TieredClient) -> bool:
-    return type(algorithm) is TieredClient and batchable(algorithm.trainer(call))
+    """Whether the job's round can join the batched call (if unsure: its own path)."""
+    try:
+        return type(algorithm) is TieredClient and batchable(algorithm.trainer(call))
+    except Exception:  # its own path raises the same error, for this job only
+        return False
 
 
 def _train_together(jobs: dict[int, tuple[Call, TieredClient]]) -> dict[int, Outcome]:

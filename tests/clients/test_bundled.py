@@ -140,3 +140,21 @@ def test_a_failing_batched_call_falls_back_to_each_jobs_own_round(tmp_path, monk
     for directory in _job_dirs(tmp_path / "plain"):
         other = tmp_path / "bundled" / directory.name
         _close(read_final(directory), read_final(other), directory.name)
+
+
+def test_a_job_whose_trainer_cannot_be_built_fails_alone(tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    original = algorithms.TieredClient.trainer
+
+    def broken(self, call):  # type: ignore[no-untyped-def]
+        if call.job == 0:
+            raise RuntimeError("no plan")
+        return original(self, call)
+
+    monkeypatch.setattr(algorithms.TieredClient, "trainer", broken)
+    jobs = [*JOBS[2:4]]
+    _run(tmp_path, bundle=True, jobs=jobs)
+    trained = {
+        d.name: [sum("num-examples" in m for m in r["facilities"].values()) for r in read_rounds(d)]
+        for d in _job_dirs(tmp_path)
+    }
+    assert sorted(trained.values()) == [[0, 0, 0], [3, 3, 3]]
