@@ -11,19 +11,28 @@ inlined by numba when a jitted driver calls it (``register_jitable(inline="alway
 driver's own source file (numba's default) but on a digest of every module the kernel is
 built from: numba cannot see that an inlined helper in another file changed, and would
 otherwise load a stale kernel.
+
+The cache lives in one directory per machine and kernel version, independent of where
+the sources are (:func:`cache_dir`): ``$NUMBA_CACHE_DIR`` if set, else
+``$XDG_CACHE_HOME/hierfedcea/numba`` (``~/.cache/hierfedcea/numba``), in a subdirectory
+named by the digest.  numba's default would put it next to the sources, and ``flwr run``
+copies the app into each fresh ``FLWR_HOME``: every run would compile again (~1-2 min).
+Nothing is set at import time; the directory is chosen when a kernel is first compiled
+or loaded, and an unwritable one falls back to numba's own locations.
 """
 
 from __future__ import annotations
 
 import functools
 import hashlib
+import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
 from numba.extending import register_jitable
 
-__all__ = ["KERNEL_MODULES", "Real", "jitable", "njit_cached", "sources_digest"]
+__all__ = ["KERNEL_MODULES", "Real", "cache_dir", "jitable", "njit_cached", "sources_digest"]
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -38,8 +47,8 @@ def jitable(func: F) -> F:
 
 
 #: The modules whose code or constants the compiled kernel contains.
-KERNEL_MODULES = ("_jit", "control", "drivers", "features", "kernel", "layout", "oracle",
-                  "physics", "plant", "psychro")  # fmt: skip
+KERNEL_MODULES = ("_jit", "_soa", "control", "drivers", "features", "kernel", "layout",
+                  "oracle", "physics", "plant", "psychro", "tiles", "vecmath")  # fmt: skip
 
 
 @functools.cache
@@ -53,6 +62,16 @@ def sources_digest() -> str:
     return h.hexdigest()
 
 
+def cache_dir() -> Path:
+    """The numba cache directory of this kernel version on this machine (module docstring)."""
+    base = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
+        "hierfedcea",
+        "numba",
+    )
+    return Path(base) / f"kernel-{sources_digest()[:16]}"
+
+
 def _cache_class() -> Any:
     """A numba FunctionCache whose source stamp includes :func:`sources_digest`."""
     from numba.core import caching  # private API of numba; guarded by the caller
@@ -61,17 +80,33 @@ def _cache_class() -> Any:
         def get_source_stamp(self) -> Any:
             return (super().get_source_stamp(), sources_digest())  # type: ignore[misc]
 
+    class _Machine(_Stamp, caching.UserProvidedCacheLocator):
+        """One directory per machine and kernel digest, wherever the sources are."""
+
+        def __init__(self, py_func: Any, py_file: str) -> None:
+            base: Any = super()
+            base.__init__(py_func, py_file)
+            self._cache_path = str(cache_dir())
+
+        @classmethod
+        def from_function(cls, py_func: Any, py_file: str) -> Any:
+            if not os.path.exists(py_file):
+                return None
+            self: Any = cls(py_func, py_file)
+            try:
+                self.ensure_cache_path()
+            except OSError:  # not writable: numba's own locations
+                return None
+            return self
+
     class _InTree(_Stamp, caching.InTreeCacheLocator):
         pass
 
     class _UserWide(_Stamp, caching.UserWideCacheLocator):
         pass
 
-    class _UserDir(_Stamp, caching.UserProvidedCacheLocator):
-        pass
-
     class _Impl(caching.CompileResultCacheImpl):
-        _locator_classes = [_UserDir, _InTree, _UserWide]  # noqa: RUF012
+        _locator_classes = [_Machine, _InTree, _UserWide]  # noqa: RUF012
 
     class _Cache(caching.FunctionCache):
         _impl_class = _Impl

@@ -65,6 +65,7 @@ from hierfedcea.sim.layout import (
     S_V,
     S_YF,
 )
+from hierfedcea.sim.vecmath import sigmoid
 
 __all__ = [
     "HUMID_VENT",
@@ -98,17 +99,11 @@ def features(s: Real, target: Real) -> tuple[Real, Real, Real, Real, Real, Real,
 
 
 @jitable
-def _sigmoid(a: Real) -> Real:
-    e = np.exp(-np.abs(a))
-    return (a >= 0.0) * (1.0 / (1.0 + e)) + (a < 0.0) * (e / (1.0 + e))
-
-
-@jitable
 def _hidden(w: Real, z: Real, j: int) -> Real:
     """Hidden unit ``j``: sigmoid(W1[j] . z + b1[j]) (straight-line: numba inlines it)."""
     r = 7 * j
     a = w[r] * z[0] + w[r + 1] * z[1] + w[r + 2] * z[2] + w[r + 3] * z[3] + w[r + 4] * z[4]
-    return _sigmoid(a + w[r + 5] * z[5] + w[r + 6] * z[6] + w[21 + j])
+    return sigmoid(a + w[r + 5] * z[5] + w[r + 6] * z[6] + w[21 + j])
 
 
 @jitable

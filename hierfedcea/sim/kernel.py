@@ -43,17 +43,22 @@ from hierfedcea.sim.psychro import (
 __all__ = [
     "SLOW_EVERY",
     "SOLAR_SENSIBLE",
+    "accumulate",
     "actuate",
     "canopy_step",
     "control_step",
+    "ledger_step",
     "measure",
     "measure_features",
     "overshoot_close",
     "overshoot_open",
     "overshoot_track",
     "plant_step",
+    "power",
     "record",
     "sense",
+    "sense_features",
+    "target_changed",
 ]
 
 _MUL = np.uint64(2685821657736338717)
@@ -144,99 +149,125 @@ def canopy_step(
 
 
 @jitable
-def plant_step(
+def power(p: Real, s: Real, lamp: Real) -> tuple[Real, Real, Real, Real, Real]:
+    """Electric (or fuel) power of cooling, heating, dehumidifier, humidifier, lamps (W m-2)."""
+    q_s = s[L.S_QS]
+    p_cool = np.maximum(-q_s, 0.0) * s[L.S_COPC]
+    p_heat = np.maximum(q_s, 0.0) * s[L.S_COPH]
+    p_d = s[L.S_YD] * p[L.P_DCAP] * p[L.P_DEH_J_KG]
+    p_h = s[L.S_YH] * p[L.P_HCAP] * p[L.P_HUM_J_KG]
+    return p_cool, p_heat, p_d, p_h, lamp * p[L.P_LAMP_W]
+
+
+@jitable
+def accumulate(p: Real, s: Real, m: Real, lamp: Real, target: Real, t_sp: Real, dt: float) -> None:
+    """Add this step to the metric accumulators (after the warm-up; before :func:`plant_step`).
+
+    Uses the state at the start of the step, after the actuators moved and the canopy
+    fluxes were updated: the VPD error, energy by end use, transpiration, leaf VPD,
+    saturation of the VPD loop and the temperature error.
+    """
+    p_cool, p_heat, p_d, p_h, p_lamp = power(p, s, lamp)
+    err = s[L.S_ES] - s[L.S_EA] - target
+    m[L.M_N] += 1.0
+    m[L.M_SE] += err
+    m[L.M_SE2] += err * err
+    m[L.M_SAE] += np.abs(err)
+    m[L.M_INB] += 1.0 * (np.abs(err) <= p[L.P_VPD_TOL])
+    m[L.M_E_COOL] += dt * p_cool
+    m[L.M_E_HEAT] += dt * p_heat
+    m[L.M_E_DEH] += dt * p_d
+    m[L.M_E_HUM] += dt * p_h
+    m[L.M_E_FAN] += dt * p[L.P_FAN]
+    m[L.M_E_LIGHT] += dt * p_lamp
+    m[L.M_TRANSP] += dt * s[L.S_E]
+    m[L.M_LVPD] += s[L.S_LVPD]
+    m[L.M_SAT] += 1.0 * (np.abs(s[L.S_U]) >= 1.0)
+    t_err = s[L.S_T] - t_sp
+    m[L.M_TERR2] += t_err * t_err
+
+
+@jitable
+def ledger_step(
     p: Real,
     s: Real,
-    m: Real,
     lg: Real,
     t_out: Real,
     w_out: Real,
     ghi: Real,
     ev_m: Real,
     ev_v: Real,
-    day: Real,
     lamp: Real,
-    target: Real,
-    t_sp: Real,
-    u: Real,
     dt: float,
-    count: float,
-    ledger: bool,
-) -> tuple[Real, Real, Real]:
-    """Advance the plant one step; accumulate ledger and metrics; return (E, P_hvac, P_lamp).
+) -> None:
+    """Add this step's energy flows (J m-2) to the ledger (before :func:`plant_step`).
+
+    The same terms as the energy balance of :func:`plant_step`, from the same state.
+    """
+    t = s[L.S_T]
+    lam = LATENT_HEAT_J_KG
+    d = s[L.S_YD] * p[L.P_DCAP]
+    g = p[L.P_GLEAK] + s[L.S_YV] * p[L.P_VMAX] + ev_v
+    lg[L.L_LIGHT] += dt * lamp * p[L.P_LAMP_W]
+    lg[L.L_SOLAR] += dt * p[L.P_GH] * p[L.P_TAUCOV] * ghi
+    lg[L.L_HVAC] += dt * s[L.S_QS]
+    lg[L.L_INT] += dt * (p[L.P_FAN] + p[L.P_QINT])
+    lg[L.L_DEH] += dt * p[L.P_DEH_ROOM] * (lam * d + d * p[L.P_DEH_J_KG])
+    lg[L.L_HUM] += dt * s[L.S_YH] * p[L.P_HCAP] * p[L.P_HUM_J_KG]
+    lg[L.L_COND] -= dt * lam * d
+    lg[L.L_ENV] -= dt * p[L.P_UA] * (t - t_out)
+    lg[L.L_VSENS] -= dt * p[L.P_RHO] * CP_AIR * g * (t - t_out)
+    lg[L.L_VLAT] -= dt * lam * p[L.P_RHO] * g * (s[L.S_W] - w_out)
+    lg[L.L_EVT] += dt * lam * ev_m
+
+
+@jitable
+def plant_step(
+    p: Real,
+    s: Real,
+    t_out: Real,
+    w_out: Real,
+    ghi: Real,
+    ev_m: Real,
+    ev_v: Real,
+    lamp: Real,
+    dt: float,
+) -> None:
+    """Advance the plant (air temperature and humidity) one explicit-Euler step.
 
     The canopy fluxes (transpiration E, leaf temperature) come from the last
     :func:`canopy_step` and are held between its calls (zero-order hold: both balance
-    equations use the same E, so the energy ledger still closes exactly).
+    equations use the same E, so the energy ledger still closes exactly).  Stores the
+    step's starting air VPD in ``s[S_VPD]``.
     """
     t = s[L.S_T]
     w = s[L.S_W]
-    pk = p[L.P_P]
-    rho = p[L.P_RHO]
     lam = LATENT_HEAT_J_KG
     es = s[L.S_ES]
     e_a = s[L.S_EA]
     e = s[L.S_E]
-    sol = p[L.P_GH] * p[L.P_TAUCOV] * ghi
-    p_lamp = lamp * p[L.P_LAMP_W]
     d = s[L.S_YD] * p[L.P_DCAP]
-    p_d = d * p[L.P_DEH_J_KG]
     h = s[L.S_YH] * p[L.P_HCAP]
-    p_h = h * p[L.P_HUM_J_KG]
     g = p[L.P_GLEAK] + s[L.S_YV] * p[L.P_VMAX] + ev_v
     d_c = p[L.P_DC] * np.maximum(e_a - es, 0.0)  # surface condensation above saturation
-    q_s = s[L.S_QS]
-    q_room = p[L.P_DEH_ROOM] * (lam * d + p_d)
-    q_int = p[L.P_FAN] + p[L.P_QINT]
-    env = p[L.P_UA] * (t - t_out)
-    v_sens = rho * CP_AIR * g * (t - t_out)
-    v_lat = rho * g * (w - w_out)
-    heat = q_s + p_lamp + sol + q_int + q_room + p_h - lam * (e + h - d_c) - env - v_sens
-    dw = (e - d + h + ev_m - d_c - v_lat) * p[L.P_INV_MH]
-
-    if ledger:
-        lg[L.L_LIGHT] += dt * p_lamp
-        lg[L.L_SOLAR] += dt * sol
-        lg[L.L_HVAC] += dt * q_s
-        lg[L.L_INT] += dt * q_int
-        lg[L.L_DEH] += dt * q_room
-        lg[L.L_HUM] += dt * p_h
-        lg[L.L_COND] -= dt * lam * d
-        lg[L.L_ENV] -= dt * env
-        lg[L.L_VSENS] -= dt * v_sens
-        lg[L.L_VLAT] -= dt * lam * v_lat
-        lg[L.L_EVT] += dt * lam * ev_m
-
-    p_cool = np.maximum(-q_s, 0.0) * s[L.S_COPC]
-    p_heat = np.maximum(q_s, 0.0) * s[L.S_COPH]
-    p_hvac = p_cool + p_heat + p_d + p_h + p[L.P_FAN]
-    vpd = es - e_a
-    if count > 0.0:
-        err = vpd - target
-        m[L.M_N] += 1.0
-        m[L.M_SE] += err
-        m[L.M_SE2] += err * err
-        m[L.M_SAE] += np.abs(err)
-        m[L.M_INB] += 1.0 * (np.abs(err) <= p[L.P_VPD_TOL])
-        m[L.M_E_COOL] += dt * p_cool
-        m[L.M_E_HEAT] += dt * p_heat
-        m[L.M_E_DEH] += dt * p_d
-        m[L.M_E_HUM] += dt * p_h
-        m[L.M_E_FAN] += dt * p[L.P_FAN]
-        m[L.M_E_LIGHT] += dt * p_lamp
-        m[L.M_TRANSP] += dt * e
-        m[L.M_LVPD] += s[L.S_LVPD]
-        m[L.M_SAT] += 1.0 * (np.abs(u) >= 1.0)
-        m[L.M_TERR2] += (t - t_sp) ** 2
-    s[L.S_VPD] = vpd
-
-    t_new = t + dt * heat * p[L.P_INV_CTH]
+    sol = p[L.P_GH] * p[L.P_TAUCOV] * ghi
+    gains = s[L.S_QS] + lamp * p[L.P_LAMP_W] + sol + p[L.P_FAN] + p[L.P_QINT]
+    room = p[L.P_DEH_ROOM] * (lam * d + d * p[L.P_DEH_J_KG]) + h * p[L.P_HUM_J_KG]
+    loss = lam * (e + h - d_c) + (p[L.P_UA] + p[L.P_RHO] * CP_AIR * g) * (t - t_out)
+    dw = (e - d + h + ev_m - d_c - p[L.P_RHO] * g * (w - w_out)) * p[L.P_INV_MH]
+    s[L.S_VPD] = es - e_a
+    t_new = t + dt * (gains + room - loss) * p[L.P_INV_CTH]
     w_new = np.maximum(w + dt * dw, 1e-5)
     s[L.S_T] = t_new
     s[L.S_ES] = _es_kpa(t_new)
     s[L.S_W] = w_new
-    s[L.S_EA] = _e_from_w(w_new, pk)
-    return e, p_hvac, p_lamp
+    s[L.S_EA] = _e_from_w(w_new, p[L.P_P])
+
+
+@jitable
+def target_changed(s: Real, target: Real) -> Real:
+    """1 where the VPD target differs from the last step's (a set-point step), else 0."""
+    return 1.0 * (np.abs(target - s[L.S_TGT]) > 1e-9)
 
 
 @jitable
@@ -283,12 +314,11 @@ def measure(p: Real, s: Real, n1: Real, n2: Real, dt: float) -> None:
     dtm = p[L.P_SIG_T] * n1
     mrh = np.minimum(np.maximum(rh + p[L.P_SIG_RH] * n2, 0.0), 100.0)
     vm = (es + _es_slope_from_es(t, es) * dtm) * (1.0 - 0.01 * mrh)
-    mt = t + dtm
     prev = s[L.S_YF]
     yf = prev + p[L.P_A_MEAS] * (vm - prev)
     s[L.S_DF] = s[L.S_DF] + p[L.P_A_DERIV] * ((yf - prev) * (1.0 / dt) - s[L.S_DF])
     s[L.S_YF] = yf
-    s[L.S_MT] = mt
+    s[L.S_MT] = t + dtm
     s[L.S_MRH] = mrh
 
 
@@ -301,22 +331,17 @@ def measure_features(p: Real, s: Real, n3: Real, n4: Real, n5: Real) -> None:
 
 
 @jitable
-def record(
-    row: Real,
-    p: Real,
-    s: Real,
-    t_s: float,
-    target: Real,
-    t_out: Real,
-    e: Real,
-    p_hvac: Real,
-    p_lamp: Real,
-) -> None:
-    """Write one trace sample (``layout.TRACE_NAMES``) of a lane's state at time ``t_s``."""
+def record(row: Real, p: Real, s: Real, t_s: float, target: Real, t_out: Real, lamp: Real) -> None:
+    """Write one trace sample (``layout.TRACE_NAMES``) of a lane's state at time ``t_s``.
+
+    ``lamp`` and ``t_out`` are the step's inputs; powers and transpiration are those of the
+    step that just ended (actuator outputs and COPs do not change in :func:`plant_step`).
+    """
     t = s[L.S_T]
     es = s[L.S_ES]
     e_a = s[L.S_EA]
     x = features(s, target)
+    p_cool, p_heat, p_d, p_h, p_lamp = power(p, s, lamp)
     row[L.T_TS] = t_s
     row[L.T_T] = t
     row[L.T_RH] = np.minimum(100.0 * e_a / es, 100.0)
@@ -331,8 +356,8 @@ def record(
     row[L.T_YD] = s[L.S_YD]
     row[L.T_YV] = s[L.S_YV]
     row[L.T_YH] = s[L.S_YH]
-    row[L.T_E] = e
-    row[L.T_PHVAC] = p_hvac
+    row[L.T_E] = s[L.S_E]
+    row[L.T_PHVAC] = p_cool + p_heat + p_d + p_h + p[L.P_FAN]
     row[L.T_PLIGHT] = p_lamp
     row[L.T_TOUT] = t_out
     row[L.T_KP] = s[L.S_KP]
@@ -369,17 +394,22 @@ def control_step(
 
 
 @jitable
-def sense(p: Real, s: Real, x: Real, dt: float, all_sensors: bool) -> Real:
-    """Read the sensors for the next step (T, RH always; leaf T, CO2, PPFD if ``all_sensors``).
-
-    Returns the new RNG state ``x``.
-    """
+def sense(p: Real, s: Real, x: Real, dt: float) -> Real:
+    """Read the T and RH sensors for the next step; returns the new RNG state ``x``."""
     x, n1 = _normal(x)
     x, n2 = _normal(x)
     measure(p, s, n1, n2, dt)
-    if all_sensors:
-        x, n3 = _normal(x)
-        x, n4 = _normal(x)
-        x, n5 = _normal(x)
-        measure_features(p, s, n3, n4, n5)
+    return x
+
+
+@jitable
+def sense_features(p: Real, s: Real, x: Real) -> Real:
+    """Read the leaf-T, CO2 and PPFD sensors (after :func:`sense`, at gain updates and samples).
+
+    Returns the new RNG state ``x``.
+    """
+    x, n3 = _normal(x)
+    x, n4 = _normal(x)
+    x, n5 = _normal(x)
+    measure_features(p, s, n3, n4, n5)
     return x

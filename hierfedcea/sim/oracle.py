@@ -51,6 +51,7 @@ from hierfedcea.sim.fleet import Facility, make_facility
 from hierfedcea.sim.physics import ALPHA_LEAF, CP_AIR, H_RAD, R_B, psychrometric_constant_kpa_k
 from hierfedcea.sim.plant import DT_S, facility_params
 from hierfedcea.sim.psychro import EPS_MW, LATENT_HEAT_J_KG, _es_kpa, _es_slope_from_es, _w_from_e
+from hierfedcea.sim.vecmath import tanh
 
 __all__ = ["OraclePolicy", "commissioning_gains", "oracle_gains", "oracle_policy"]
 
@@ -98,7 +99,7 @@ def oracle_gains(
     loss = np.maximum(-de_dea * dea_dw + leak, 0.3 * leak)
     tau_h = p[L.P_MH] / loss
     # initial slope of VPD per unit u (kPa s-1): moisture + heat of the actuator + cascade
-    wd = 0.5 * (1.0 + np.tanh(x6 * (1.0 / _I_BLEND)))
+    wd = 0.5 * (1.0 + tanh(x6 * (1.0 / _I_BLEND)))
     gh = p[L.P_GH]
     g_vent = HUMID_VENT * p[L.P_VMAX]  # humidity venting, greenhouses (0 indoors)
     cap_d = p[L.P_DCAP] + g_vent * rho * np.maximum(w - p[L.P_WOUT_NOM], 0.0)

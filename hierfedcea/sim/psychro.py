@@ -25,6 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from hierfedcea.errors import ConfigError
 from hierfedcea.sim._jit import Real, jitable
+from hierfedcea.sim.vecmath import exp
 
 __all__ = [
     "LATENT_HEAT_J_KG",
@@ -64,14 +65,14 @@ FloatArray = NDArray[np.float64]
 @jitable
 def _es_kpa(t_c: Real) -> Real:
     """Saturation vapour pressure (kPa) at ``t_c`` (degC), Buck (1996)."""
-    return 0.61121 * np.exp((18.678 - t_c / 234.5) * (t_c / (257.14 + t_c)))
+    return 0.61121 * exp((18.678 - t_c * (1.0 / 234.5)) * (t_c / (257.14 + t_c)))
 
 
 @jitable
 def _es_slope_from_es(t_c: Real, es: Real) -> Real:
     """Slope d e_s / dT (kPa K-1) at ``t_c`` (degC) given ``es = _es_kpa(t_c)`` (no exp)."""
-    b = 257.14 + t_c
-    return es * (-t_c / (234.5 * b) + (18.678 - t_c / 234.5) * 257.14 / (b * b))
+    inv_b = 1.0 / (257.14 + t_c)
+    return es * inv_b * ((18.678 - t_c * (1.0 / 234.5)) * 257.14 * inv_b - t_c * (1.0 / 234.5))
 
 
 @jitable
