@@ -11,7 +11,12 @@ one after the other in this one invocation:
 
 Per-round time excludes start-up (Ray, first-round JIT and data generation): (a) is the mean
 over rounds after the warm-up, from the run's own per-round timestamps; (b) is measured by
-its ServerApp after one warm-up round. Prints both and, last, ``{"ratio": a / b, ...}``.
+its ServerApp after one warm-up round. Prints both and, last, ``{"ratio": a / b, ...}``,
+with (a)'s ``first_round_s`` (round 1's own duration, from the run's ``round_seconds``:
+Ray workers importing the app, loading the compiled kernel, building every facility's
+data), ``steady_round_s`` (the mean after the warm-up) and ``launch_to_first_round_s``
+(from starting ``flwr run`` to the end of round 1: SuperLink, simulation engine, Ray).
+The first-round bar is ``first_round_s <= 5 * steady_round_s``.
 
 Usage: ``python benchmarks/round_overhead.py [--rounds 30] [--warmup 5]``
 """
@@ -22,6 +27,7 @@ import argparse
 import json
 import re
 import tempfile
+import time
 from pathlib import Path
 
 from hierfedcea.config import RunConfig, to_run_config, with_overrides
@@ -39,6 +45,7 @@ def measure_ours(
         {"num-server-rounds": rounds, "output-dir": str(workdir / "ours"), **(extra or {})},
     )
     with LocalSuperLink(workdir / "home-ours") as link:
+        launched = time.time()
         code = flwr_run(
             ROOT,
             superlink=link,
@@ -59,6 +66,8 @@ def measure_ours(
 
     return {
         "per_round_s": (ends[-1] - ends[warmup]) / timed,
+        "first_round_s": float(rounds_done[0]["round_seconds"]),
+        "launch_to_first_round_s": ends[0] - launched,
         "rounds_timed": timed,
         # where a round goes: the ServerApp's own phases, and the facilities' compute
         "configure_s": mean([float(r["timing"].get("configure_s", 0.0)) for r in kept]),
@@ -110,14 +119,32 @@ def main() -> None:
             "aggregate {aggregate_s:.3f} s; facility compute {client_s_per_message:.4f} s "
             "per message".format(**ours)
         )
+        print(
+            "(a) first round {first_round_s:.2f} s (launch to its end {launch_to_first_round_s:.1f}"
+            " s), steady {per_round_s:.3f} s/round".format(**ours)
+        )
+        first = {
+            "first_round_s": ours["first_round_s"],
+            "steady_round_s": ours["per_round_s"],
+            "first_over_steady": ours["first_round_s"] / ours["per_round_s"],
+            "launch_to_first_round_s": ours["launch_to_first_round_s"],
+        }
         if args.only_ours:
-            print(json.dumps({"hierfedcea_s_per_round": ours["per_round_s"], "overrides": extra}))
+            print(
+                json.dumps(
+                    {"hierfedcea_s_per_round": ours["per_round_s"], **first, "overrides": extra}
+                )
+            )
             return
         stock = measure_stock(args.rounds, work)
     a, b = ours["per_round_s"], stock["per_round_s"]
     print(f"(a) HierFedCEA, 30 facilities, DP training + evaluation: {a * 1000:7.1f} ms/round")
     print(f"(b) stock FedAvg, no-op clients, Flower defaults:       {b * 1000:7.1f} ms/round")
-    print(json.dumps({"ratio": a / b, "hierfedcea_s_per_round": a, "stock_fedavg_s_per_round": b}))
+    print(
+        json.dumps(
+            {"ratio": a / b, "hierfedcea_s_per_round": a, "stock_fedavg_s_per_round": b, **first}
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -10,10 +10,18 @@ Measures, in one process and side by side:
   ``--repeats`` runs;
 * the same fleet with the commissioning-default (fixed-gain) controllers;
 * the pure-numpy reference path on the same fleet for 0.25 day, and the speed-up ratio;
-* one facility for 6 simulated hours (the per-round evaluation of a Flower client).
+* one facility for 6 simulated hours (the per-round evaluation of a Flower client);
+* the compiled kernel alone (``tiles.run_numba`` on the prepared oracle fleet, one call
+  over ``--kernel-days``) and its flops per zone-step, counted from the code by
+  :func:`hierfedcea.sim.flops.flops_per_zone_step` (convention there: + - * / count 1, a
+  fused multiply-add 2, exp its 32 as written, min/max/compare/select and integer work 0);
+* the peak float64 flop rate of one core (:func:`peak_flops`: numba loops of independent
+  multiply-add chains on data in L1, best of two loop shapes and several repeats).
 
-Prints a table; the last line is a JSON object with ``facility_days_per_s`` (the median
-oracle-fleet figure).  The simulator never sets thread counts: run it alone on the core.
+``fraction_of_peak`` = kernel flops per zone-step x kernel zone-steps per second / peak,
+both in float64, the kernel's precision.  Prints a table; the last line is a JSON object
+with ``facility_days_per_s`` (the median oracle-fleet figure, end to end) and
+``fraction_of_peak``.  The simulator never sets thread counts: run it alone on the core.
 """
 
 from __future__ import annotations
@@ -24,8 +32,106 @@ import statistics
 import time
 from typing import Any
 
-from hierfedcea.sim import default_policy, evaluate, make_fleet, oracle_policy
-from hierfedcea.sim.drivers import get_numba_runner
+import numba
+import numpy as np
+
+from hierfedcea.sim import default_policy, evaluate, layout, make_fleet, oracle_policy
+from hierfedcea.sim.closed_loop import GRID_DT_S, OVERSHOOT_WINDOW_S, _policy_rows, _prepare
+from hierfedcea.sim.flops import flops_per_zone_step
+from hierfedcea.sim.plant import DT_S
+from hierfedcea.sim.tiles import get_tile_kernel, run_numba
+
+_CHAINS = 16  # dependent multiply-adds per element and pass (latency 4 x 2 FMA pipes = 8)
+
+
+@numba.njit(fastmath={"contract"}, error_model="numpy", nogil=True)
+def _fma_rows(x, a, b, reps):  # type: ignore[no-untyped-def]
+    """Elements independent (vectorised), 16 dependent multiply-adds each per pass."""
+    for _ in range(reps):
+        for i in range(x.size):
+            y = x[i]
+            for _r in range(_CHAINS):
+                y = y * a + b
+            x[i] = y
+    return x
+
+
+@numba.njit(fastmath={"contract"}, error_model="numpy", nogil=True)
+def _fma_blocks(x, a, b, reps):  # type: ignore[no-untyped-def]
+    """Eight independent accumulators per element (eight vector chains in flight)."""
+    for _ in range(reps):
+        for i in range(x.shape[1]):
+            y0, y1, y2, y3 = x[0, i], x[1, i], x[2, i], x[3, i]
+            y4, y5, y6, y7 = x[4, i], x[5, i], x[6, i], x[7, i]
+            for _r in range(_CHAINS // 2):
+                y0, y1, y2, y3 = y0 * a + b, y1 * a + b, y2 * a + b, y3 * a + b
+                y4, y5, y6, y7 = y4 * a + b, y5 * a + b, y6 * a + b, y7 * a + b
+            x[0, i], x[1, i], x[2, i], x[3, i] = y0, y1, y2, y3
+            x[4, i], x[5, i], x[6, i], x[7, i] = y4, y5, y6, y7
+    return x
+
+
+def peak_flops(repeats: int = 7, flop_target: float = 4e8) -> float:
+    """Best measured float64 flop rate of one core (flop/s): multiply-add chains in L1.
+
+    Each pass does 2 flops (a multiply and an add, fused) per chain step on every
+    element; the arrays (512 B to 16 KiB) stay in L1.  Best over two loop shapes, several
+    sizes and ``repeats`` runs: contention from other processes only lowers a run.
+    """
+    best = 0.0
+    for shape, fn, steps in (  # multiply-adds per element and pass
+        ((64,), _fma_rows, _CHAINS),
+        ((256,), _fma_rows, _CHAINS),
+        ((8, 16), _fma_blocks, _CHAINS // 2),
+        ((8, 64), _fma_blocks, _CHAINS // 2),
+    ):
+        x = np.ones(shape)
+        flops_per_pass = 2.0 * steps * x.size
+        reps = max(1, int(flop_target / flops_per_pass))
+        fn(x, 0.999999, 1e-7, 1)
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn(x, 0.999999, 1e-7, reps)
+            best = max(best, flops_per_pass * reps / (time.perf_counter() - t0))
+    return best
+
+
+def kernel_rate(days: float, repeats: int) -> tuple[float, float]:
+    """(zone-steps per second of the compiled kernel alone, flops per zone-step).
+
+    The 30-facility oracle fleet is prepared once (weather, disturbances, lanes); each
+    repeat runs ``tiles.run_numba`` (pack into tiles, kernel, unpack) over ``days`` from
+    the same initial state.  The flops are counted on the same arrays over one minute.
+    """
+    fleet = tuple(make_fleet(30, "full", seed=0))
+    pols = [oracle_policy(f) for f in fleet]
+    n_steps = round(days * 86400.0 / DT_S)
+    prep = _prepare(fleet, 1, 0, days, True, n_steps)
+    lanes = prep.lanes
+    rows = [_policy_rows(pol, f) for pol, f in zip(pols, fleet, strict=True)]
+    kind = np.array([rows[i][0] for i in lanes.facility], dtype=np.int64)
+    pol_arr = np.array([rows[i][1] for i in lanes.facility])
+    pnom = np.array([rows[i][2] for i in lanes.facility])
+    _, n, wx, ev = prep.events[0]
+    consts = (DT_S, GRID_DT_S, 6, 0, 0, OVERSHOOT_WINDOW_S / DT_S, False)
+
+    def args() -> tuple[Any, ...]:
+        return (
+            lanes.params, pnom, prep.state.copy(), np.zeros((lanes.n, layout.N_METRIC)),
+            np.zeros((lanes.n, layout.N_LEDGER)), prep.buffer.copy(), prep.rng.copy(),
+            lanes.delays, wx, lanes.facility, ev, kind, pol_arr, np.zeros((lanes.n, 3)),
+            np.zeros((lanes.n, 0, layout.N_TRACE)),
+        )  # fmt: skip
+
+    times = []
+    runner: Any = run_numba
+    for _ in range(repeats):
+        a = args()
+        t0 = time.perf_counter()
+        runner(*a, 0, n, 0, *consts)
+        times.append(time.perf_counter() - t0)
+    flops = flops_per_zone_step(args(), 0, 6, consts)
+    return lanes.n * n / min(times), flops
 
 
 def _timed(fn: Any, repeats: int) -> list[float]:
@@ -41,6 +147,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--days", type=float, default=10.0, help="simulated days per fleet run")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--kernel-days", type=float, default=2.0, help="days of the kernel run")
     args = parser.parse_args()
 
     fleet = make_fleet(30, "full", seed=0)
@@ -50,7 +157,7 @@ def main() -> None:
     t0 = time.perf_counter()
     evaluate(fleet[:1], oracle[:1], days=0.01, seed=0)
     first_call_s = time.perf_counter() - t0
-    stats = get_numba_runner().stats  # the numba dispatcher counts cache hits and misses
+    stats = get_tile_kernel().stats  # the numba dispatcher counts cache hits and misses
     cache = "hit" if stats.cache_hits else "miss (compiled)"
 
     fac_days = len(fleet) * args.days
@@ -59,6 +166,14 @@ def main() -> None:
     t_numpy = _timed(lambda: evaluate(fleet, oracle, days=0.25, seed=1, backend="numpy"), 1)
     t_numba_short = _timed(lambda: evaluate(fleet, oracle, days=0.25, seed=1), args.repeats)
     t_single = _timed(lambda: evaluate(fleet[:1], oracle[:1], days=0.25, seed=2), 20)
+    # kernel and peak alternately, best of each: on a shared machine other processes only
+    # slow a measurement down, and alternating exposes both to the same conditions
+    zone_steps_per_s, peak, flops = 0.0, 0.0, 0.0
+    for _ in range(args.repeats):
+        rate, flops = kernel_rate(args.kernel_days, 1)
+        zone_steps_per_s = max(zone_steps_per_s, rate)
+        peak = max(peak, peak_flops(repeats=3))
+    achieved = zone_steps_per_s * flops
 
     med_oracle = fac_days / statistics.median(t_oracle)
     best_oracle = fac_days / min(t_oracle)
@@ -78,6 +193,15 @@ def main() -> None:
         ("fleet 30 x 0.25 d, oracle, numpy reference", f"{numpy_rate:.1f} facility-days/s"),
         ("    numba / numpy speed-up (same run)", f"{numba_short / numpy_rate:.0f}x"),
         ("1 facility x 6 h (median of 20)", f"{1000 * statistics.median(t_single):.1f} ms"),
+        (
+            f"kernel alone, 300 lanes x {args.kernel_days:g} d (best)",
+            f"{zone_steps_per_s / 1e6:.2f} M zone-steps/s"
+            f" = {zone_steps_per_s / 86400.0:.0f} facility-days/s",
+        ),
+        ("    flops per zone-step (counted from the code)", f"{flops:.1f}"),
+        ("    achieved", f"{achieved / 1e9:.2f} GFLOP/s float64"),
+        ("peak of one core (FMA chains in L1, float64)", f"{peak / 1e9:.2f} GFLOP/s"),
+        ("fraction of peak", f"{achieved / peak:.3f}"),
     ]
     width = max(len(r[0]) for r in rows)
     for name, value in rows:
@@ -86,6 +210,12 @@ def main() -> None:
         json.dumps(
             {
                 "facility_days_per_s": round(med_oracle, 1),
+                "fraction_of_peak": round(achieved / peak, 3),
+                "kernel_zone_steps_per_s": round(zone_steps_per_s),
+                "flops_per_zone_step": round(flops, 1),
+                "achieved_gflops": round(achieved / 1e9, 3),
+                "peak_gflops": round(peak / 1e9, 3),
+                "precision": "float64",
                 "facility_days_per_s_best": round(best_oracle, 1),
                 "facility_days_per_s_fixed_gains": round(med_fixed, 1),
                 "numpy_facility_days_per_s": round(numpy_rate, 2),
