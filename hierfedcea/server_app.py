@@ -23,6 +23,7 @@ from hierfedcea.clients.facility import facility_of
 from hierfedcea.config import RunConfig, from_run_config, to_run_config
 from hierfedcea.engine import Job, MultiplexRunner
 from hierfedcea.errors import ConfigError
+from hierfedcea.prepare import prepare_facilities
 from hierfedcea.progress import RoundPrinter
 from hierfedcea.results import JobRecorder, atomic_write_json
 from hierfedcea.strategies.records import FACILITY_RECORD, config_str
@@ -167,11 +168,13 @@ def run_jobs(
         window=cfg.engine.window,
         progress=printer,
     )
+    prepare_s, _ = prepare_facilities(grid, nodes, len(jobs), cfg.engine.round_timeout)
     t0 = time.perf_counter()
     runner.run()
     summary = {
         "jobs": {j.name: {"failed": j.failed, "dir": str(j.recorder.directory)} for j in jobs},
         "wall_seconds": time.perf_counter() - t0,
+        "prepare_s": prepare_s,
     }
     atomic_write_json(root / "run.json", summary)
     printer.final(jobs)

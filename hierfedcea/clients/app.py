@@ -17,13 +17,14 @@ from flwr.clientapp import ClientApp
 
 from hierfedcea.clients.algorithms import Call, TieredClient
 from hierfedcea.clients.baselines import PerFedAvgClient, ScaffoldClient
-from hierfedcea.clients.facility import facility_of
+from hierfedcea.clients.facility import evaluate_policy, facility_data, facility_of
 from hierfedcea.clients.protocol import FACILITY_RECORD, facility_record
 from hierfedcea.config import RunConfig, from_run_config
 from hierfedcea.errors import ConfigError
 from hierfedcea.methods import method_spec
+from hierfedcea.sim import default_policy
 
-__all__ = ["CLIENT_ALGORITHMS", "app", "facility_index", "job_config"]
+__all__ = ["CLIENT_ALGORITHMS", "app", "facility_index", "job_config", "prepare_facility"]
 
 app = ClientApp()
 
@@ -58,6 +59,18 @@ def facility_index(context: Context) -> int:
     )
 
 
+def prepare_facility(
+    run_config: dict[str, bool | int | float | str], index: int, num_jobs: int
+) -> None:
+    """Build facility ``index``'s data for every job (disk-cached) and warm the simulator."""
+    for job in range(num_jobs):
+        facility_data(job_config(run_config, job), index)
+    cfg = job_config(run_config, 0)
+    evaluate_policy(
+        cfg, index, default_policy(facility_of(cfg, index)), days=0.01, start_day=0, final=False
+    )
+
+
 def _call(msg: Message, context: Context) -> tuple[Call, TieredClient]:
     if torch.get_num_threads() != 1:
         torch.set_num_threads(1)  # one Ray worker per core; a 36-parameter model needs no more
@@ -85,8 +98,16 @@ def evaluate(msg: Message, context: Context) -> Message:
 
 @app.query()
 def query(msg: Message, context: Context) -> Message:
-    """Say who this facility is (facility id and crop family)."""
+    """Say who this facility is (facility id and crop family); prepare if asked.
+
+    With ``prepare-jobs`` = n in the message config (the run's preparation phase,
+    :func:`hierfedcea.prepare.prepare_facilities`), first build the facility's data for
+    every job and load the compiled simulator, so that round 1 does not pay for them.
+    """
     call, _ = _call(msg, context)
+    config = msg.content.config_records.get("config")
+    if config is not None and "prepare-jobs" in config:
+        prepare_facility(dict(context.run_config), call.index, int(config["prepare-jobs"]))  # type: ignore[arg-type]
     facility = facility_of(call.cfg, call.index)
     content = RecordDict(
         {FACILITY_RECORD: facility_record(facility.facility_id, facility.crop_family)}

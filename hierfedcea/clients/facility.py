@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from hierfedcea.clients.datacache import cached_arrays
 from hierfedcea.config import RunConfig
 from hierfedcea.errors import ConfigError
 from hierfedcea.model import PIDMLP, paper_view
@@ -97,14 +98,21 @@ def _data(
     days: float,
     val_fraction: float,
 ) -> FacilityData:
-    fleet = _fleet(num_facilities, heterogeneity, seed)
-    dataset = make_dataset(fleet[index], days=days, seed=derived_seed(seed, index, _DATA))
-    train, val = dataset.split(val_fraction)
+    def build() -> dict[str, NDArray[np.floating]]:
+        fleet = _fleet(num_facilities, heterogeneity, seed)
+        dataset = make_dataset(fleet[index], days=days, seed=derived_seed(seed, index, _DATA))
+        train, val = dataset.split(val_fraction)
+        return {
+            "X_train": scale_features(train.X),
+            "Y_train": scale_gains(train.Y),
+            "X_val": scale_features(val.X),
+            "Y_val": scale_gains(val.Y),
+        }
+
+    key = {"fleet": [num_facilities, heterogeneity, seed], "index": index, "days": days}
+    a = cached_arrays({**key, "val_fraction": val_fraction}, build)  # shared by all workers
     return FacilityData(
-        _tensor(scale_features(train.X)),
-        _tensor(scale_gains(train.Y)),
-        _tensor(scale_features(val.X)),
-        _tensor(scale_gains(val.Y)),
+        _tensor(a["X_train"]), _tensor(a["Y_train"]), _tensor(a["X_val"]), _tensor(a["Y_val"])
     )
 
 

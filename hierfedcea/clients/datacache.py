@@ -1,0 +1,75 @@
+"""An on-disk cache of facility datasets, shared by every process of a machine.
+
+A facility's local dataset is a pure function of the job's fleet, seed and window and of
+the simulator's code; building it runs the closed loop for ``data-days`` (tenths of a
+second to seconds per facility).  Flower's simulation engine serves a facility on any
+Ray worker and every worker memoises on its own, so without a shared cache each worker
+(and each run of a sweep) builds every facility's data again.  :func:`cached_arrays`
+keeps the arrays in ``$HIERFEDCEA_DATA_CACHE`` (default
+``$XDG_CACHE_HOME/hierfedcea/datasets``, i.e. ``~/.cache/hierfedcea/datasets``), in a
+directory named by a digest of the simulator package's sources, one ``.npz`` per key,
+written atomically (a temporary file, then ``os.replace``).  A cache that cannot be read
+or written is skipped: the data are built as before.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["cached_arrays", "data_cache_dir"]
+
+
+@functools.cache
+def _sim_digest() -> str:
+    """SHA-256 of every module of :mod:`hierfedcea.sim` (the data depend on all of them)."""
+    import hierfedcea.sim as sim
+
+    h = hashlib.sha256()
+    for path in sorted(Path(sim.__file__).parent.glob("*.py")):
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def data_cache_dir() -> Path:
+    """The dataset cache directory of this simulator version on this machine."""
+    base = os.environ.get("HIERFEDCEA_DATA_CACHE") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
+        "hierfedcea",
+        "datasets",
+    )
+    return Path(base) / f"sim-{_sim_digest()[:16]}"
+
+
+def cached_arrays(
+    key: Mapping[str, Any], build: Callable[[], dict[str, NDArray[Any]]]
+) -> dict[str, NDArray[Any]]:
+    """The arrays ``build()`` returns for ``key`` (JSON-able), from the disk cache if there."""
+    name = hashlib.sha256(json.dumps(dict(key), sort_keys=True).encode()).hexdigest()[:32]
+    path = data_cache_dir() / f"{name}.npz"
+    try:
+        with np.load(path) as f:
+            return {k: f[k] for k in f.files}
+    except (OSError, ValueError):
+        pass
+    arrays = build()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+        savez: Any = np.savez
+        with os.fdopen(fd, "wb") as f:
+            savez(f, **arrays)
+        os.replace(tmp, path)
+    except OSError:
+        pass
+    return arrays
