@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -15,7 +18,7 @@ from hierfedcea.sim.plant import DT_S
 from hierfedcea.sim.vecmath import exp
 
 
-def _count(fn, *arrays):  # type: ignore[no-untyped-def]
+def _count(fn: Callable[..., Any], *arrays: Any) -> int:
     CountingArray.counter[0] = 0
     fn(*(np.array(a, dtype=float).view(CountingArray) for a in arrays))
     return CountingArray.counter[0]

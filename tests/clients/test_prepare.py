@@ -1,0 +1,26 @@
+"""The facility side of the preparation phase builds every job's data into the disk cache."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from hierfedcea.clients import datacache, facility
+from hierfedcea.clients.app import prepare_facility
+from hierfedcea.config import RunConfig, to_run_config, with_overrides
+
+
+def test_prepare_builds_the_data_of_every_job(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    monkeypatch.setenv("HIERFEDCEA_DATA_CACHE", str(tmp_path))
+    cfg = with_overrides(RunConfig(), {"num-facilities": 3, "fleet.data-days": 0.5})
+    run_config = to_run_config(cfg)
+    facility._data.cache_clear()
+    prepare_facility(run_config, 2, 1)
+    assert len(list(datacache.data_cache_dir().glob("*.npz"))) == 1
+    assert facility._data.cache_info().currsize == 1
+    facility._data.cache_clear()
+    facility.facility_data(cfg, 2)  # served from disk: no new file, same key
+    assert len(list(datacache.data_cache_dir().glob("*.npz"))) == 1
