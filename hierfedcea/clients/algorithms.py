@@ -46,7 +46,7 @@ from hierfedcea.strategies.registry import initial_model
 from hierfedcea.tiers import SHARED_TIERS, Tier, TierMap, record_key
 from hierfedcea.training import LocalTrainer, LocalTrainResult
 
-__all__ = ["Call", "TieredClient", "local_data", "trainer_for"]
+__all__ = ["Call", "TieredClient", "local_data", "prepare_plan", "trainer_for"]
 
 Arrays = dict[str, NDArray[Any]]
 MetricValue = int | float | list[int] | list[float]
@@ -117,12 +117,23 @@ def planning_examples(call: Call) -> int:
     Its sampling rate q = B / n only falls as its data grows, so noise calibrated at the
     first round's q is conservative for every later round (the ledger records the real q).
     """
-    cs = call.cfg.coldstart
-    if call.index == cs.facility:
-        return facility_data(
-            call.cfg, call.index, min(cs.days_per_round, call.cfg.fleet.data_days)
-        ).num_train
-    return facility_data(call.cfg, call.index).num_train
+    return _planning_examples(call.cfg, call.index)
+
+
+def _planning_examples(cfg: RunConfig, index: int) -> int:
+    cs = cfg.coldstart
+    if index == cs.facility:
+        return facility_data(cfg, index, min(cs.days_per_round, cfg.fleet.data_days)).num_train
+    return facility_data(cfg, index).num_train
+
+
+def prepare_plan(cfg: RunConfig, index: int) -> None:
+    """Calibrate (and memoise in this process) the privacy plan facility ``index`` trains with.
+
+    The run's preparation phase calls it so that round 1 does not wait for the noise
+    calibration (dp-accounting; seconds per privacy setting and worker).
+    """
+    _plan(cfg, tier_map_for(cfg), _planning_examples(cfg, index))
 
 
 # ---------------------------------------------------------------------------- shared caches

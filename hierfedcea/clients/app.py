@@ -15,7 +15,7 @@ import torch
 from flwr.app import Context, Message, RecordDict
 from flwr.clientapp import ClientApp
 
-from hierfedcea.clients.algorithms import Call, TieredClient
+from hierfedcea.clients.algorithms import Call, TieredClient, prepare_plan
 from hierfedcea.clients.baselines import PerFedAvgClient, ScaffoldClient
 from hierfedcea.clients.facility import evaluate_policy, facility_data, facility_of
 from hierfedcea.clients.protocol import FACILITY_RECORD, facility_record
@@ -62,9 +62,15 @@ def facility_index(context: Context) -> int:
 def prepare_facility(
     run_config: dict[str, bool | int | float | str], index: int, num_jobs: int
 ) -> None:
-    """Build facility ``index``'s data for every job (disk-cached) and warm the simulator."""
+    """Build facility ``index``'s data and privacy plan for every job; warm the simulator.
+
+    Data go to the machine's disk cache; the plan (noise calibration) and the loaded kernel
+    are memoised in this worker process.
+    """
     for job in range(num_jobs):
-        facility_data(job_config(run_config, job), index)
+        job_cfg = job_config(run_config, job)
+        facility_data(job_cfg, index)
+        prepare_plan(job_cfg, index)
     cfg = job_config(run_config, 0)
     evaluate_policy(
         cfg, index, default_policy(facility_of(cfg, index)), days=0.01, start_day=0, final=False

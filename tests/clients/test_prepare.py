@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from hierfedcea.clients import datacache, facility
+from hierfedcea.clients import algorithms, datacache, facility
 from hierfedcea.clients.app import prepare_facility
 from hierfedcea.config import RunConfig, to_run_config, with_overrides
 
@@ -21,6 +21,8 @@ def test_prepare_builds_the_data_of_every_job(
     prepare_facility(run_config, 2, 1)
     assert len(list(datacache.data_cache_dir().glob("*.npz"))) == 1
     assert facility._data.cache_info().currsize == 1
+    # the privacy plan is memoised for the facility's setting (its first train call reuses it)
+    assert algorithms._calibrated.cache_info().currsize >= 1
     facility._data.cache_clear()
     facility.facility_data(cfg, 2)  # served from disk: no new file, same key
     assert len(list(datacache.data_cache_dir().glob("*.npz"))) == 1
