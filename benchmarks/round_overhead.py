@@ -64,7 +64,9 @@ def measure_ours(
     def mean(values: list[float]) -> float:
         return sum(values) / len(values) if values else float("nan")
 
+    run_json = json.loads((workdir / "ours" / "run.json").read_text())
     return {
+        "prepare_s": float(run_json.get("prepare_s", float("nan"))),
         "per_round_s": (ends[-1] - ends[warmup]) / timed,
         "first_round_s": float(rounds_done[0]["round_seconds"]),
         "launch_to_first_round_s": ends[0] - launched,
@@ -120,14 +122,15 @@ def main() -> None:
             "per message".format(**ours)
         )
         print(
-            "(a) first round {first_round_s:.2f} s (launch to its end {launch_to_first_round_s:.1f}"
-            " s), steady {per_round_s:.3f} s/round".format(**ours)
+            "(a) preparation {prepare_s:.1f} s; first round {first_round_s:.2f} s (launch to its"
+            " end {launch_to_first_round_s:.1f} s), steady {per_round_s:.3f} s/round".format(**ours)
         )
         first = {
             "first_round_s": ours["first_round_s"],
             "steady_round_s": ours["per_round_s"],
             "first_over_steady": ours["first_round_s"] / ours["per_round_s"],
             "launch_to_first_round_s": ours["launch_to_first_round_s"],
+            "prepare_s": ours["prepare_s"],
         }
         if args.only_ours:
             print(
