@@ -8,8 +8,8 @@ closed-loop evaluation, a zero-day final evaluation).
 (a) ours: one ``flwr run`` of the J jobs multiplexed (``python -m hierfedcea.launch``'s
     private SuperLink, Flower's simulation engine, one Ray worker per core), messages
     bundled (``engine.bundle``, one message per facility per round) and the jobs' local
-    rounds batched at each facility. Its facilities load the datasets from the run's
-    ``fleet.dataset-cache``, where the export below put them.
+    rounds batched at each facility. Its facilities load the datasets from the dataset cache
+    (``HIERFEDCEA_DATA_CACHE``, set to the work directory), where the export below put them.
 (b) pfl 0.6 (PyTorch backend) in its own virtual environment (created once under
     ``~/.cache/hierfedcea/pfl-venv``: ``torch==2.13.0`` CPU from the local wheel store,
     then ``pfl[pytorch]==0.6.0``), running ``benchmarks/pfl_fedavg.py`` on the same
@@ -84,7 +84,6 @@ def sweep_config(jobs: int, rounds: int, facilities: int, bundle: bool, out: Pat
             "eval.final-days": 0.0,
             "engine.checkpoint-every": 0,
             "engine.bundle": bundle,
-            "fleet.dataset-cache": str(out.parent / "dataset-cache"),
             "output-dir": str(out),
         },
     )
@@ -95,7 +94,7 @@ def _export_job(name: str, job: RunConfig, directory: Path) -> Path:
         f"init/{k}": v for k, v in state_arrays(initial_model(job)).items()
     }
     for k in range(job.fleet.num_facilities):
-        data = facility_data(job, k)  # built once: also written to fleet.dataset-cache
+        data = facility_data(job, k)  # built once: also written to the dataset cache
         arrays[f"X/{k}"] = data.X_train.numpy()
         arrays[f"Y/{k}"] = data.Y_train.numpy()
     arrays["seed"] = np.asarray(job.seed, dtype=np.int64)
@@ -107,7 +106,7 @@ def _export_job(name: str, job: RunConfig, directory: Path) -> Path:
 def export(cfg: RunConfig, directory: Path, procs: int) -> list[Path]:
     """One ``.npz`` per job for pfl: its round-0 model and every facility's training data.
 
-    The datasets are built once, here, and also land in the run's ``fleet.dataset-cache``,
+    The datasets are built once, here, and also land in the dataset cache,
     from which (a)'s facilities load them: both sides train on the same data and neither
     pays for building it.
     """
@@ -198,6 +197,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="sweep-vs-pfl-") as tmp:
         work = args.keep.resolve() if args.keep else Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
+        # the export below and (a)'s workers (the launcher passes the environment on) share
+        # one dataset cache, so neither side is charged for building the datasets
+        os.environ["HIERFEDCEA_DATA_CACHE"] = str(work / "dataset-cache")
         cfg = sweep_config(
             args.jobs, args.rounds, args.facilities, not args.no_bundle, work / "ours"
         )

@@ -16,16 +16,17 @@ from flwr.app import Context, Message, RecordDict
 from flwr.clientapp import ClientApp
 
 from hierfedcea.bundle import is_bundle
-from hierfedcea.clients.algorithms import Call, TieredClient
+from hierfedcea.clients.algorithms import Call, TieredClient, prepare_plan
 from hierfedcea.clients.baselines import PerFedAvgClient, ScaffoldClient
 from hierfedcea.clients.bundled import evaluate_bundle, train_bundle
-from hierfedcea.clients.facility import facility_of
+from hierfedcea.clients.facility import evaluate_policy, facility_data, facility_of
 from hierfedcea.clients.protocol import FACILITY_RECORD, facility_record
 from hierfedcea.config import RunConfig, from_run_config
 from hierfedcea.errors import ConfigError
 from hierfedcea.methods import method_spec
+from hierfedcea.sim import default_policy
 
-__all__ = ["CLIENT_ALGORITHMS", "app", "facility_index", "job_config"]
+__all__ = ["CLIENT_ALGORITHMS", "app", "facility_index", "job_config", "prepare_facility"]
 
 app = ClientApp()
 
@@ -60,6 +61,24 @@ def facility_index(context: Context) -> int:
     )
 
 
+def prepare_facility(
+    run_config: dict[str, bool | int | float | str], index: int, num_jobs: int
+) -> None:
+    """Build facility ``index``'s data and privacy plan for every job; warm the simulator.
+
+    Data go to the machine's disk cache; the plan (noise calibration) and the loaded kernel
+    are memoised in this worker process.
+    """
+    for job in range(num_jobs):
+        job_cfg = job_config(run_config, job)
+        facility_data(job_cfg, index)
+        prepare_plan(job_cfg, index)
+    cfg = job_config(run_config, 0)
+    evaluate_policy(
+        cfg, index, default_policy(facility_of(cfg, index)), days=0.01, start_day=0, final=False
+    )
+
+
 def _call(msg: Message, context: Context) -> tuple[Call, TieredClient]:
     if torch.get_num_threads() != 1:
         torch.set_num_threads(1)  # one Ray worker per core; a 36-parameter model needs no more
@@ -91,8 +110,16 @@ def evaluate(msg: Message, context: Context) -> Message:
 
 @app.query()
 def query(msg: Message, context: Context) -> Message:
-    """Say who this facility is (facility id and crop family)."""
+    """Say who this facility is (facility id and crop family); prepare if asked.
+
+    With ``prepare-jobs`` = n in the message config (the run's preparation phase,
+    :func:`hierfedcea.prepare.prepare_facilities`), first build the facility's data for
+    every job and load the compiled simulator, so that round 1 does not pay for them.
+    """
     call, _ = _call(msg, context)
+    config = msg.content.config_records.get("config")
+    if config is not None and "prepare-jobs" in config:
+        prepare_facility(dict(context.run_config), call.index, int(config["prepare-jobs"]))  # type: ignore[arg-type]
     facility = facility_of(call.cfg, call.index)
     content = RecordDict(
         {FACILITY_RECORD: facility_record(facility.facility_id, facility.crop_family)}

@@ -1,47 +1,75 @@
-"""A disk cache of facility datasets, shared by every process of a machine (opt-in).
+"""An on-disk cache of facility datasets, shared by every process of a machine.
 
-Building a facility's dataset simulates its data window (about 0.2 s per facility and
-10-day window); every Ray worker that serves a facility builds it again, and a sweep of 35
-seeds over 30 facilities has 1,050 datasets. With ``fleet.dataset-cache`` set to a
-directory, the first process to build a dataset writes it there (``<key>.npz``, written to
-a temporary name and renamed, so concurrent writers are safe) and every other process loads
-it. The key is the dataset's arguments only: the directory is scratch space for runs of one
-code version (e.g. one benchmark invocation), not a store to keep across changes of the
-simulator.
+A facility's local dataset is a pure function of the job's fleet, seed and window and of
+the simulator's code; building it runs the closed loop for ``data-days`` (tenths of a
+second to seconds per facility).  Flower's simulation engine serves a facility on any
+Ray worker and every worker memoises on its own, so without a shared cache each worker
+(and each run of a sweep) builds every facility's data again.  :func:`cached_arrays`
+keeps the arrays in ``$HIERFEDCEA_DATA_CACHE`` (default
+``$XDG_CACHE_HOME/hierfedcea/datasets``, i.e. ``~/.cache/hierfedcea/datasets``), in a
+directory named by a digest of the simulator package's sources, one ``.npz`` per key,
+written atomically (a temporary file, then ``os.replace``).  A cache that cannot be read
+or written is skipped: the data are built as before.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import json
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
-__all__ = ["cached_arrays"]
+__all__ = ["cached_arrays", "data_cache_dir"]
+
+
+@functools.cache
+def _sim_digest() -> str:
+    """SHA-256 of every module of :mod:`hierfedcea.sim` (the data depend on all of them)."""
+    import hierfedcea.sim as sim
+
+    h = hashlib.sha256()
+    for path in sorted(Path(sim.__file__).parent.glob("*.py")):
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def data_cache_dir() -> Path:
+    """The dataset cache directory of this simulator version on this machine."""
+    base = os.environ.get("HIERFEDCEA_DATA_CACHE") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
+        "hierfedcea",
+        "datasets",
+    )
+    return Path(base) / f"sim-{_sim_digest()[:16]}"
 
 
 def cached_arrays(
-    directory: str,
-    key: tuple[object, ...],
-    build: Callable[[], dict[str, np.ndarray]],
-) -> dict[str, np.ndarray]:
-    """``build()``'s arrays, from ``directory`` if a process already built them for ``key``."""
-    digest = hashlib.sha256(repr(key).encode()).hexdigest()[:32]
-    path = Path(directory) / f"{digest}.npz"
-    if path.exists():
-        with np.load(path) as stored:
-            return {name: stored[name] for name in stored.files}
-    arrays = build()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
+    key: Mapping[str, Any], build: Callable[[], dict[str, NDArray[Any]]]
+) -> dict[str, NDArray[Any]]:
+    """The arrays ``build()`` returns for ``key`` (JSON-able), from the disk cache if there."""
+    name = hashlib.sha256(json.dumps(dict(key), sort_keys=True).encode()).hexdigest()[:32]
+    path = data_cache_dir() / f"{name}.npz"
     try:
-        with os.fdopen(fd, "wb") as handle:
-            np.savez(handle, **arrays)  # type: ignore[arg-type]
+        with np.load(path) as f:
+            return {k: f[k] for k in f.files}
+    except (OSError, ValueError):
+        pass
+    arrays = build()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+        savez: Any = np.savez
+        with os.fdopen(fd, "wb") as f:
+            savez(f, **arrays)
         os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    except OSError:
+        pass
     return arrays

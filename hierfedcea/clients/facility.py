@@ -97,7 +97,6 @@ def _data(
     index: int,
     days: float,
     val_fraction: float,
-    cache: str = "",
 ) -> FacilityData:
     def build() -> dict[str, NDArray[np.floating]]:
         fleet = _fleet(num_facilities, heterogeneity, seed)
@@ -110,9 +109,11 @@ def _data(
             "Y_val": scale_gains(val.Y),
         }
 
-    key = (num_facilities, heterogeneity, seed, index, days, val_fraction)
-    arrays = cached_arrays(cache, ("facility-data", *key), build) if cache else build()
-    return FacilityData(*(_tensor(arrays[k]) for k in ("X_train", "Y_train", "X_val", "Y_val")))
+    key = {"fleet": [num_facilities, heterogeneity, seed], "index": index, "days": days}
+    a = cached_arrays({**key, "val_fraction": val_fraction}, build)  # shared by all workers
+    return FacilityData(
+        _tensor(a["X_train"]), _tensor(a["Y_train"]), _tensor(a["X_val"]), _tensor(a["Y_val"])
+    )
 
 
 def facility_data(cfg: RunConfig, index: int, days: float | None = None) -> FacilityData:
@@ -125,7 +126,6 @@ def facility_data(cfg: RunConfig, index: int, days: float | None = None) -> Faci
         index,
         float(cfg.fleet.data_days if days is None else days),
         float(cfg.fleet.val_fraction),
-        cfg.fleet.dataset_cache,
     )
 
 

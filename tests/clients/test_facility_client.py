@@ -120,8 +120,10 @@ def test_several_methods_multiplexed_in_one_run_each_as_if_run_alone(tmp_path):
     names = ("hierfedcea", "fedavg", "local", "scaffold")
     jobs = json.dumps([{"strategy": s} for s in names])
     replies: list[Message] = []
+    # one message per job (engine.bundle off): bundling is tested against this path in
+    # tests/clients/test_bundled.py
     run_in_process(
-        small(jobs=jobs, **{"privacy.mode": "none"}),
+        small(jobs=jobs, **{"privacy.mode": "none", "engine.bundle": False}),
         tmp_path / "all",
         tamper=lambda n, r: replies.append(r) or r,
     )
