@@ -84,8 +84,12 @@ def test_bundled_run_equals_one_message_per_job(tmp_path) -> None:  # type: igno
     plain = _run(tmp_path / "plain", bundle=False)
     bundled_grid = _run(tmp_path / "bundled", bundle=True)
     # one message per facility per round (and for the final evaluation), not one per job
-    assert len(bundled_grid.pushed) == 3 * (3 + 1)
-    assert len(plain.pushed) == 3 * (3 + 1) * len(JOBS)
+    # (the preparation queries before round 1 are one per facility either way)
+    def work(grid):  # type: ignore[no-untyped-def]
+        return [m for m in grid.pushed if m.metadata.message_type != "query"]
+
+    assert len(work(bundled_grid)) == 3 * (3 + 1)
+    assert len(work(plain)) == 3 * (3 + 1) * len(JOBS)
     dirs = _job_dirs(tmp_path / "plain")
     assert len(dirs) == len(JOBS)
     for directory in dirs:
