@@ -43,7 +43,7 @@ from hierfedcea.privacy.calibration import PrivacyPlan, plan_privacy
 from hierfedcea.privacy.config import PrivacyConfig
 from hierfedcea.strategies.records import arrays_to_record, record_to_arrays
 from hierfedcea.strategies.registry import initial_model
-from hierfedcea.tiers import SHARED_TIERS, Tier, TierMap, record_key
+from hierfedcea.tiers import SHARED_TIERS, Tier, TierMap, parse_record_key, record_key
 from hierfedcea.training import LocalTrainer, LocalTrainResult
 
 __all__ = ["Call", "TieredClient", "local_data", "trainer_for"]
@@ -184,6 +184,11 @@ def _attackers(num_facilities: int, fraction: float, seed: int) -> frozenset[int
     return frozenset(int(i) for i in rng.permutation(num_facilities)[:count])
 
 
+def _tier_of_key(key: str) -> str:
+    """The tier name of an exchanged record key (``"global/fc1.weight"`` -> ``"global"``)."""
+    return parse_record_key(key)[0].value
+
+
 # ---------------------------------------------------------------------------- tiered
 class TieredClient:
     """HierFedCEA, FedAvg, FedProx, FedPer, Local-Only and the robust-aggregation baselines."""
@@ -270,7 +275,9 @@ class TieredClient:
         sent = {k: np.asarray(received[n]) for k, n in keys.items()}
         trained = {k: v for k, v in record_to_arrays(record).items() if k in sent}
         rng = np.random.default_rng([call.cfg.seed, call.index, call.server_round])
-        return arrays_to_record(corrupt_parameters(sent, trained, attack.core(), rng))
+        return arrays_to_record(
+            corrupt_parameters(sent, trained, attack.core(), rng, tier_of=_tier_of_key)
+        )
 
     def _train_metrics(
         self, call: Call, n: int, fs: FacilityState, result: LocalTrainResult

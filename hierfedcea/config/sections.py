@@ -131,6 +131,9 @@ class StrategyConfig:
         A facility first seen mid-run contributes after this many local steps.
     trust : bool
         Trust-weight tier 1 by max(0, cos(update, g_ref)) (False: plain n_k weights).
+    trust_normalize : bool
+        With trust on, rescale each tier-1 update to the norm of g_ref first (FLTrust's
+        magnitude normalisation; not in the paper, off by default).
     refine : bool
         Refine clusters by gradient similarity (False: crop-family clusters only).
     tier_map : str
@@ -148,6 +151,7 @@ class StrategyConfig:
     t_warm: int = 20
     t_warm_steps: int = 20
     trust: bool = True
+    trust_normalize: bool = False
     refine: bool = True
     tier_map: str = "paper"
     trim_beta: float = 0.2
@@ -162,6 +166,7 @@ class StrategyConfig:
             t_warm=self.t_warm,
             t_warm_steps=self.t_warm_steps,
             trust=self.trust,
+            trust_normalize=self.trust_normalize,
             refine=self.refine,
             proximal_mu=proximal_mu,
         )
@@ -259,12 +264,16 @@ class AttackConfig:
         Multiplier of the ``scale`` attack.
     std : float
         Standard deviation of the ``gaussian`` attack, in parameter units.
+    tiers : str
+        Which shared tiers the attackers corrupt: ``shared`` (all they send), ``global``
+        (tier 1 only) or ``cluster`` (tier 2 only) (:data:`hierfedcea.core.ATTACK_TIERS`).
     """
 
     kind: str = "none"
     fraction: float = 0.0
     factor: float = 10.0
     std: float = 1.0
+    tiers: str = "shared"
 
     def __post_init__(self) -> None:
         self.core()  # the core validates kind, factor and std
@@ -275,7 +284,7 @@ class AttackConfig:
 
     def core(self) -> CoreAttack:
         """The core's description of the corruption."""
-        return CoreAttack(kind=self.kind, factor=self.factor, std=self.std)
+        return CoreAttack(kind=self.kind, factor=self.factor, std=self.std, tiers=self.tiers)
 
 
 @dataclass(frozen=True)

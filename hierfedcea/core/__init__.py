@@ -25,6 +25,7 @@ from hierfedcea.core.aggregation import (
     weighted_mean,
 )
 from hierfedcea.core.attacks import (
+    ATTACK_TIERS,
     ATTACKS,
     AttackConfig,
     corrupt_parameters,
@@ -60,6 +61,7 @@ from hierfedcea.core.validation import (
 
 __all__ = [
     "ATTACKS",
+    "ATTACK_TIERS",
     "CROP_FAMILY",
     "FACILITY_ID",
     "FOUNDING_ROUND",

@@ -12,7 +12,9 @@ faulty or malicious facility sends instead.  They are pure: randomness comes onl
 ========================  ====================================================
 
 :func:`corrupt_parameters` applies one to a whole record of parameter arrays, which is what a
-client returns.
+client returns.  ``AttackConfig.tiers`` says which shared tiers the attacker corrupts:
+``"shared"`` (every parameter it sends), ``"global"`` (tier 1 only) or ``"cluster"`` (tier 2
+only); the other tiers go out as honest training left them.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from hierfedcea.errors import ConfigError
 
 __all__ = [
     "ATTACKS",
+    "ATTACK_TIERS",
     "AttackConfig",
     "corrupt_parameters",
     "gaussian_noise",
@@ -69,6 +72,10 @@ ATTACKS: Mapping[
 }
 
 
+#: Which shared tiers an attacker corrupts (see the module docstring).
+ATTACK_TIERS: tuple[str, ...] = ("shared", "global", "cluster")
+
+
 @dataclass(frozen=True)
 class AttackConfig:
     """One attack and its parameters.
@@ -81,16 +88,24 @@ class AttackConfig:
         Multiplier of ``"scale"`` (finite).
     std : float
         Standard deviation of ``"gaussian"``, >= 0, in the units of the parameters.
+    tiers : str
+        One of :data:`ATTACK_TIERS`: the tiers corrupted (default every shared one).
     """
 
     kind: str = "none"
     factor: float = 10.0
     std: float = 1.0
+    tiers: str = "shared"
 
     def __post_init__(self) -> None:
         require_choice("kind", self.kind, tuple(ATTACKS))
         require_real("factor", self.factor)
         require_real("std", self.std, 0.0)
+        require_choice("tiers", self.tiers, ATTACK_TIERS)
+
+    def targets(self, tier: str) -> bool:
+        """Whether parameters of ``tier`` (``"global"``, ``"cluster"``, ...) are corrupted."""
+        return self.tiers == "shared" or self.tiers == tier
 
     def apply(self, update: ArrayLike, rng: np.random.Generator) -> NDArray[np.float64]:
         """Corrupt one update vector (any shape)."""
@@ -102,6 +117,7 @@ def corrupt_parameters(
     trained: Mapping[str, NDArray[np.floating]],
     attack: AttackConfig,
     rng: np.random.Generator,
+    tier_of: Callable[[str], str] | None = None,
 ) -> dict[str, NDArray[np.floating]]:
     """Parameters a Byzantine facility returns: ``sent + attack(trained - sent)``.
 
@@ -111,7 +127,11 @@ def corrupt_parameters(
         Same keys and shapes: what the server sent and what honest training produced.
     attack : AttackConfig
     rng : numpy.random.Generator
-        Source of any randomness (draws follow the key order of ``sent``).
+        Source of any randomness (draws follow the key order of ``sent``, corrupted keys
+        only).
+    tier_of : callable, optional
+        The tier of a key (e.g. ``"global"``); keys whose tier ``attack.tiers`` does not
+        target are returned as ``trained``.  None: every key is corrupted.
 
     Returns
     -------
@@ -128,6 +148,9 @@ def corrupt_parameters(
         t = trained[key]
         if np.shape(s) != np.shape(t):
             raise ConfigError(f"{key!r}: shapes differ, {np.shape(s)} and {np.shape(t)}")
+        if tier_of is not None and not attack.targets(tier_of(key)):
+            out[key] = np.asarray(t)
+            continue
         base = np.asarray(s, dtype=np.float64)
         delta = attack.apply(np.asarray(t, dtype=np.float64) - base, rng)
         out[key] = (base + delta).astype(np.asarray(t).dtype)

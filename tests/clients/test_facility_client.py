@@ -117,3 +117,38 @@ def test_fedper_never_sends_its_personal_layer(tmp_path):
     for reply in (r for r in replies if r.metadata.message_type == "train"):
         keys = set(reply.content["arrays"].keys())
         assert keys == {"global/phys.weight", "global/phys.bias", "global/err.weight"}
+
+
+def test_an_attack_on_the_cluster_tier_sends_an_honest_global_tier(tmp_path):
+    from hierfedcea.clients.algorithms import _attackers
+
+    def first_replies(attack: dict, where) -> dict[int, dict[str, np.ndarray]]:
+        """The round-1 replies' arrays by facility index."""
+        replies: dict[int, dict[str, np.ndarray]] = {}
+
+        def spy(node: int, reply: Message) -> Message:
+            if reply.metadata.message_type == "train":
+                index = int(reply.content["metrics"]["facility-index"])
+                replies[index] = record_to_arrays(reply.content["arrays"])
+            return reply
+
+        cfg = small(
+            **{"num-server-rounds": 1, "privacy.mode": "none", "eval.round-hours": 0.0},
+            **attack,
+        )
+        run_in_process(cfg, where, tamper=spy)
+        return replies
+
+    attack = {"attack.kind": "sign-flip", "attack.fraction": 0.5, "attack.tiers": "cluster"}
+    honest = first_replies({}, tmp_path / "honest")
+    flipped = first_replies(attack, tmp_path / "flipped")
+    bad = _attackers(4, 0.5, 0)
+    assert len(bad) == 2
+    assert sorted(flipped) == sorted(honest) == [0, 1, 2, 3]
+    for index, arrays in flipped.items():
+        for key, value in arrays.items():
+            same = np.array_equal(value, honest[index][key])
+            if index in bad and key.startswith("cluster/"):
+                assert not same, key
+            else:
+                assert same, key

@@ -57,3 +57,50 @@ def test_attack_config_is_validated():
         corrupt_parameters(
             {"a": np.zeros(1)}, {"b": np.zeros(1)}, AttackConfig(), np.random.default_rng(0)
         )
+
+
+def test_an_attack_on_one_tier_leaves_the_other_tiers_honest():
+    from hierfedcea.tiers import parse_record_key, record_key
+
+    sent = {
+        record_key("global", "w"): np.array([1.0, 2.0]),
+        record_key("cluster", "v"): np.array([0.5], dtype=np.float32),
+    }
+    trained = {
+        record_key("global", "w"): np.array([2.0, 1.0]),
+        record_key("cluster", "v"): np.array([1.0], dtype=np.float32),
+    }
+
+    def tier_of(key: str) -> str:
+        return parse_record_key(key)[0].value
+
+    rng = np.random.default_rng(0)
+    flip = {t: AttackConfig("sign-flip", tiers=t) for t in ("shared", "global", "cluster")}
+    both = corrupt_parameters(sent, trained, flip["shared"], rng, tier_of=tier_of)
+    only_global = corrupt_parameters(sent, trained, flip["global"], rng, tier_of=tier_of)
+    only_cluster = corrupt_parameters(sent, trained, flip["cluster"], rng, tier_of=tier_of)
+    # sent - (trained - sent) where corrupted, trained elsewhere
+    assert_allclose(both["global/w"], [0.0, 3.0])
+    assert_allclose(both["cluster/v"], [0.0])
+    assert_allclose(only_global["global/w"], [0.0, 3.0])
+    assert_array_equal(only_global["cluster/v"], trained["cluster/v"])
+    assert only_global["cluster/v"].dtype == np.float32
+    assert_array_equal(only_cluster["global/w"], trained["global/w"])
+    assert_allclose(only_cluster["cluster/v"], [0.0])
+    # without tier_of every key is corrupted, whatever tiers says
+    assert_allclose(corrupt_parameters(sent, trained, flip["cluster"], rng)["global/w"], [0, 3])
+    with pytest.raises(ConfigError, match="'local'"):
+        AttackConfig("sign-flip", tiers="local")
+
+
+def test_run_config_carries_attack_tiers_and_trust_normalize():
+    from hierfedcea.config import RunConfig, with_overrides
+
+    cfg = with_overrides(
+        RunConfig(), {"attack.tiers": "cluster", "aggregation.trust-normalize": True}
+    )
+    assert cfg.attack.core().tiers == "cluster"
+    assert cfg.strategy.hierfedcea_params(0.01).trust_normalize is True
+    assert RunConfig().strategy.hierfedcea_params(0.01).trust_normalize is False
+    with pytest.raises(ConfigError, match="'both'"):
+        with_overrides(RunConfig(), {"attack.tiers": "both"})
