@@ -8,8 +8,21 @@ these functions do the maths, with scipy where scipy has it.
 * :func:`paired_wilcoxon` — the Wilcoxon signed-rank test of paired observations
   (``scipy.stats.wilcoxon``, two-sided, zero differences dropped as in Wilcoxon's
   original method);
+* :func:`paired_difference` — the mean paired difference ``a - b`` with its Student-t
+  interval, and the verdict rule of every pairwise claim (:func:`difference_verdict`): an
+  interval that spans zero is "no difference measured", never a win or a loss;
+* :func:`kendalls_w` — Kendall's coefficient of concordance W of several rankings (e.g. the
+  methods ranked by each seed), tie-corrected, with its chi-square p-value;
 * :func:`rounds_to_threshold` — the first model round whose metric is below a level;
+  :func:`rounds_to_relative` — below a fraction of the round-0 model's value;
 * :func:`days_to_fraction` — the first day a performance reaches a fraction of a reference.
+
+Why a t interval over seeds and not a bootstrap: the unit of replication of an experiment is
+the seed (it draws the fleet, the initial model, the data and the noise; facilities of one
+seed share one model, so they are not independent replicates).  With 2-5 seeds a bootstrap
+of the seed differences has far less than its nominal coverage (with 5 values a percentile
+bootstrap interval is too short), while the Student-t interval is exact when the per-seed
+differences are normal and widens honestly with few seeds.
 """
 
 from __future__ import annotations
@@ -25,15 +38,27 @@ from scipy import stats as st
 from hierfedcea.errors import ConfigError
 
 __all__ = [
+    "HIGHER",
+    "LOWER",
+    "NO_DIFFERENCE",
+    "KendallW",
     "MeanCI",
+    "PairedDifference",
     "WilcoxonResult",
     "days_to_fraction",
+    "difference_verdict",
+    "kendalls_w",
     "mean_ci",
+    "paired_difference",
     "paired_wilcoxon",
     "relative_change_pct",
     "rounds_to_gain",
+    "rounds_to_relative",
     "rounds_to_threshold",
 ]
+
+#: Verdicts of a paired difference ``a - b`` (see :func:`difference_verdict`).
+LOWER, HIGHER, NO_DIFFERENCE = "lower", "higher", "no difference measured"
 
 
 @dataclass(frozen=True)
@@ -153,6 +178,145 @@ def paired_wilcoxon(
     return WilcoxonResult(float(res.statistic), float(res.pvalue), n_pairs, nonzero, median)
 
 
+@dataclass(frozen=True)
+class PairedDifference:
+    """The mean of paired differences ``a - b`` with its two-sided Student-t interval.
+
+    Attributes
+    ----------
+    mean : float
+        Mean difference (NaN without pairs).
+    low, high : float
+        Ends of the interval (NaN with fewer than 2 pairs).
+    n : int
+        Pairs with both values finite.
+    confidence : float
+        Confidence level of the interval.
+    """
+
+    mean: float
+    low: float
+    high: float
+    n: int
+    confidence: float
+
+    @property
+    def verdict(self) -> str:
+        """:data:`LOWER`, :data:`HIGHER` or :data:`NO_DIFFERENCE` (:func:`difference_verdict`)."""
+        return difference_verdict(self.low, self.high)
+
+
+def difference_verdict(low: float, high: float) -> str:
+    """The verdict rule of a pairwise claim from the interval ``[low, high]`` of ``a - b``.
+
+    :data:`LOWER` if the whole interval is below zero, :data:`HIGHER` if it is above zero,
+    :data:`NO_DIFFERENCE` ("no difference measured") if it contains zero or is unknown (one
+    pair, no pairs): an interval that spans zero is never reported as a win or a loss.
+    """
+    if not (math.isfinite(low) and math.isfinite(high)):
+        return NO_DIFFERENCE
+    if high < 0.0:
+        return LOWER
+    if low > 0.0:
+        return HIGHER
+    return NO_DIFFERENCE
+
+
+def paired_difference(
+    a: Sequence[float] | np.ndarray,
+    b: Sequence[float] | np.ndarray,
+    confidence: float = 0.95,
+) -> PairedDifference:
+    """Mean and Student-t interval of ``a - b``, paired by position.
+
+    Pairs where either value is not finite are dropped.  The interval is :func:`mean_ci` of
+    the differences (``t_{(1+c)/2, n-1} s_d / sqrt(n)``); identical differences give a
+    zero-width interval.
+
+    Raises
+    ------
+    ConfigError
+        If ``a`` and ``b`` differ in length or ``confidence`` is not in (0, 1).
+    """
+    x = np.asarray(a, dtype=float).ravel()
+    y = np.asarray(b, dtype=float).ravel()
+    if x.shape != y.shape:
+        raise ConfigError(f"paired samples must have equal length. Found {x.size} and {y.size}")
+    keep = np.isfinite(x) & np.isfinite(y)
+    ci = mean_ci(x[keep] - y[keep], confidence)
+    return PairedDifference(ci.mean, ci.low, ci.high, ci.n, confidence)
+
+
+@dataclass(frozen=True)
+class KendallW:
+    """Kendall's coefficient of concordance of ``raters`` rankings of ``objects`` objects.
+
+    Attributes
+    ----------
+    w : float
+        W in [0, 1], tie-corrected (1: every rater ranks alike; 0: no agreement); NaN when
+        undefined (fewer than 2 raters or objects, or every rater ties everything).
+    chi2 : float
+        ``raters (objects - 1) W``, Friedman's tie-corrected chi-square.
+    df : int
+        ``objects - 1``.
+    pvalue : float
+        Upper tail of chi-square(df) at ``chi2`` (the large-sample test of W = 0).
+    raters, objects : int
+        Complete rankings used (rows with a missing value are dropped) and objects ranked.
+    """
+
+    w: float
+    chi2: float
+    df: int
+    pvalue: float
+    raters: int
+    objects: int
+
+
+def kendalls_w(scores: Sequence[Sequence[float]] | np.ndarray) -> KendallW:
+    """Kendall's W of the rankings in the rows of ``scores`` (raters x objects).
+
+    Each row (a rater, e.g. a seed) is ranked with average ranks for ties
+    (``scipy.stats.rankdata``); a row with a non-finite value is dropped.  With ``R_j`` the
+    rank sum of object j, ``S = sum_j (R_j - m (n + 1) / 2)^2`` and ``T_i = sum (t^3 - t)``
+    over the tie groups of rater i::
+
+        W = 12 S / (m^2 (n^3 - n) - m sum_i T_i)
+
+    (Kendall and Babington Smith 1939; the tie correction of Kendall 1948), and
+    ``chi2 = m (n - 1) W`` is Friedman's tie-corrected statistic
+    (``scipy.stats.friedmanchisquare``), chi-square with ``n - 1`` degrees of freedom under
+    the null of no agreement.  The direction of the scores does not matter.
+
+    Raises
+    ------
+    ConfigError
+        If ``scores`` is not two-dimensional.
+    """
+    x = np.asarray(scores, dtype=float)
+    if x.ndim != 2:
+        raise ConfigError(f"scores must be raters x objects (2-D). Found shape {x.shape}")
+    x = x[np.all(np.isfinite(x), axis=1)]
+    m, n = x.shape
+    nan = KendallW(math.nan, math.nan, max(n - 1, 0), math.nan, int(m), int(n))
+    if m < 2 or n < 2:
+        return nan
+    ranks = st.rankdata(x, axis=1, method="average")
+    sums = ranks.sum(axis=0)
+    s = float(np.sum((sums - m * (n + 1) / 2.0) ** 2))
+    ties = 0.0
+    for row in x:
+        _, counts = np.unique(row, return_counts=True)
+        ties += float(np.sum(counts.astype(float) ** 3 - counts))
+    denominator = m * m * (n**3 - n) - m * ties
+    if denominator <= 0.0:
+        return nan
+    w = 12.0 * s / denominator
+    chi2 = m * (n - 1) * w
+    return KendallW(w, chi2, n - 1, float(st.chi2.sf(chi2, n - 1)), int(m), int(n))
+
+
 def rounds_to_threshold(
     model_rounds: Sequence[int], values: Sequence[float], threshold: float
 ) -> int | None:
@@ -178,6 +342,26 @@ def rounds_to_threshold(
         if math.isfinite(v) and v < threshold
     ]
     return min(below) if below else None
+
+
+def rounds_to_relative(
+    model_rounds: Sequence[int], values: Sequence[float], fraction: float = 0.9
+) -> int | None:
+    """The first model round whose value is below ``fraction`` x the first model round's.
+
+    A threshold relative to the run's own round-0 model (the first model round evaluated):
+    e.g. ``fraction = 0.9`` is "10 % better than where the run started".  None if never (or
+    no finite value).
+    """
+    if not 0.0 < fraction <= 1.0:
+        raise ConfigError(f"fraction must be in (0, 1]. Found {fraction!r}")
+    pairs = sorted(
+        (int(r), float(v)) for r, v in zip(model_rounds, values, strict=True) if math.isfinite(v)
+    )
+    if not pairs:
+        return None
+    xs, ys = zip(*pairs, strict=True)
+    return rounds_to_threshold(list(xs), list(ys), fraction * ys[0])
 
 
 def rounds_to_gain(
