@@ -29,7 +29,13 @@ from typing import Any
 
 from hierfedcea.errors import ConfigError
 from hierfedcea.experiments.runner import RunnerOptions, execute
-from hierfedcea.experiments.spec import ExperimentSpec, Plan, plan_jobs, spec_from_mapping
+from hierfedcea.experiments.spec import (
+    ExperimentSpec,
+    Plan,
+    deep_merge,
+    plan_jobs,
+    spec_from_mapping,
+)
 
 __all__ = ["ExperimentsConfig", "load_plan", "main"]
 
@@ -83,7 +89,7 @@ def load_plan(raw: Mapping[str, Any]) -> tuple[ExperimentsConfig, list[Experimen
     """
     known = {f for f in ExperimentsConfig.__dataclass_fields__}
     settings = ExperimentsConfig(**{k: v for k, v in raw.items() if k in known})
-    unknown = sorted(set(raw) - known - {"profiles", "experiments"})
+    unknown = sorted(set(raw) - known - {"profiles", "experiments", "protocols", "controls"})
     if unknown:
         raise ConfigError(f"unknown keys in conf/experiments.yaml: {unknown}")
     profiles = raw.get("profiles") or {}
@@ -92,8 +98,14 @@ def load_plan(raw: Mapping[str, Any]) -> tuple[ExperimentsConfig, list[Experimen
     experiments = raw.get("experiments") or {}
     if not experiments:
         raise ConfigError("no experiment selected (experiment=<name> or experiment=all)")
+    protocols = raw.get("protocols") or {}
+    if not isinstance(protocols, Mapping):
+        raise ConfigError(f"protocols must be a mapping of name -> overrides. Found {protocols!r}")
+    # the protocols are part of every experiment's definition; the profile's block (and the
+    # experiment's own) may change one or select some
+    common = deep_merge({"protocols": protocols} if protocols else {}, profiles[settings.profile])
     specs = [
-        spec_from_mapping(name, data, settings.profile, profiles[settings.profile])
+        spec_from_mapping(name, data, settings.profile, common)
         for name, data in experiments.items()
     ]
     return settings, specs, plan_jobs(specs)

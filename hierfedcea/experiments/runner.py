@@ -241,6 +241,7 @@ class _Manifest:
                     "title": e.title,
                     "analysis": dict(e.analysis),
                     "seeds": list(e.seeds),
+                    "protocols": {p: dict(o) for p, o in e.protocols},
                     "rows": [r.to_dict() for r in plan.rows_of(e.name)],
                 }
                 for e in plan.experiments

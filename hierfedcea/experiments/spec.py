@@ -1,25 +1,37 @@
-"""Experiments as data: which jobs an experiment runs, under which profile.
+"""Experiments as data: which jobs an experiment runs, under which profile and protocols.
 
 An experiment (``conf/experiment/<name>.yaml``) is a job matrix::
 
-    methods  x  variants  x  grid axes  x  seeds
+    protocols  x  methods  x  variants  x  grid axes  x  seeds
 
+* ``protocols``: named sets of flat run-config overrides, one per protocol the experiment
+  runs under (``paper: {}``, ``credible: {protocol: credible}``); they come from the
+  top-level ``protocols:`` block of ``conf/experiments.yaml`` and a profile (or an
+  experiment) picks some with ``select_protocols``.  None: one unnamed protocol;
 * ``methods``: strategy names (federated or pooled), or a mapping of method labels to
   overrides that name the strategy (``hierfedcea-no-trust: {strategy: hierfedcea,
   aggregation.trust: false}``);
 * ``variants``: named sets of flat run-config overrides (e.g. ``no-trust:
   {aggregation.trust: false}``), crossed with every method (none: one unnamed variant);
+  ``variant_methods: {variant: [method, ...]}`` restricts a variant to some methods (an
+  attack on the cluster tier means nothing to a method without one);
 * ``grid``: axes ``{flat key: [values]}`` crossed with everything (e.g.
   ``fleet.heterogeneity: [iid, ..., full]``);
 * ``overrides``: flat overrides common to every job of the experiment;
 * ``seeds``.
 
+A job's overrides are applied in the order experiment overrides, protocol, method, variant,
+grid axes, seed: a protocol's keys win over the experiment's and the profile's common
+overrides (a profile changes a protocol through its own ``protocols:`` block), and methods,
+variants and axes win over the protocol.
+
 A *profile* (``quick`` or ``full``) is a block of the same keys, deep-merged over the
 experiment's own definition: first the common block of ``conf/experiments.yaml``, then the
 experiment's ``profiles.<name>`` block.  Every job is then one fully resolved
-:class:`~hierfedcea.config.RunConfig`; jobs of different experiments with the same resolved
-configuration are run once and shared (:func:`plan_jobs`).  A profile block may also name
-``select_variants``: the subset of the variants it runs (e.g. a smaller quick profile).
+:class:`~hierfedcea.config.RunConfig`; jobs of different experiments (or protocols) with the
+same resolved configuration are run once and shared (:func:`plan_jobs`).  A profile block
+may also name ``select_variants`` / ``select_protocols``: the subset it runs (e.g. a smaller
+quick profile).
 """
 
 from __future__ import annotations
@@ -28,7 +40,7 @@ import itertools
 import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 from hierfedcea.config import (
     FEDERATED_STRATEGIES,
@@ -40,6 +52,7 @@ from hierfedcea.config import (
 from hierfedcea.errors import ConfigError
 
 __all__ = [
+    "Cell",
     "ExperimentSpec",
     "JobSpec",
     "Plan",
@@ -81,6 +94,25 @@ def deep_merge(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any
     return out
 
 
+class Cell(NamedTuple):
+    """One job of an experiment's matrix: its labels and its flat overrides."""
+
+    protocol: str
+    method: str
+    variant: str
+    axes: tuple[tuple[str, Scalar], ...]
+    seed: int
+    overrides: Overrides
+
+
+def _check_names(kind: str, experiment: str, names: Sequence[str]) -> None:
+    if not names or len(set(names)) != len(names) or any("/" in n for n in names):
+        raise ConfigError(
+            f"experiment {experiment}: {kind} names must be distinct, without '/'. "
+            f"Found {list(names)!r}"
+        )
+
+
 @dataclass(frozen=True)
 class ExperimentSpec:
     """One experiment's job matrix under one profile (see the module docstring).
@@ -103,6 +135,10 @@ class ExperimentSpec:
         Seeds.
     analysis : tuple of (str, scalar)
         Parameters of the experiment's analysis (thresholds, fractions, ...).
+    protocols : tuple of (str, overrides)
+        Named protocols and their overrides; ``(("", ()),)`` for none.
+    variant_methods : tuple of (str, tuple of str)
+        Variants restricted to some methods (the others cross every method).
     """
 
     name: str
@@ -113,6 +149,8 @@ class ExperimentSpec:
     overrides: Overrides = ()
     seeds: tuple[int, ...] = (0,)
     analysis: Overrides = ()
+    protocols: tuple[tuple[str, Overrides], ...] = (("", ()),)
+    variant_methods: tuple[tuple[str, tuple[str, ...]], ...] = ()
 
     def __post_init__(self) -> None:
         if not self.name or "/" in self.name:
@@ -135,30 +173,40 @@ class ExperimentSpec:
             raise ConfigError(
                 f"experiment {self.name}: seeds must be ints >= 0. Found {list(self.seeds)!r}"
             )
-        names = [v for v, _ in self.variants]
-        if not names or len(set(names)) != len(names):
-            raise ConfigError(
-                f"experiment {self.name}: variant names must be distinct. Found {names!r}"
-            )
+        _check_names("variant", self.name, [v for v, _ in self.variants])
+        _check_names("protocol", self.name, [p for p, _ in self.protocols])
         for key, values in self.grid:
             if not values:
                 raise ConfigError(f"experiment {self.name}: grid axis {key} has no values")
+        for variant, methods in self.variant_methods:
+            unknown = sorted(set(methods) - set(labels))
+            if variant not in {v for v, _ in self.variants} or unknown or not methods:
+                raise ConfigError(
+                    f"experiment {self.name}: variant_methods.{variant} must name a variant "
+                    f"and some of its methods {labels}. Found {list(methods)!r}"
+                )
 
-    def cells(self) -> list[tuple[str, str, tuple[tuple[str, Scalar], ...], int, Overrides]]:
-        """``(method, variant, axes, seed, overrides)`` of every job, in a stable order."""
+    def cells(self) -> list[Cell]:
+        """Every job of the matrix, in a stable order (protocol outermost)."""
         keys = [k for k, _ in self.grid]
+        only = dict(self.variant_methods)
         out = []
-        for method, own in self.methods:
-            for variant, extra in self.variants:
-                for values in itertools.product(*(v for _, v in self.grid)):
-                    axes = tuple(zip(keys, values, strict=True))
-                    for seed in self.seeds:
-                        merged = dict(self.overrides)
-                        merged.update(own)
-                        merged.update(extra)
-                        merged.update(axes)
-                        merged["seed"] = seed
-                        out.append((method, variant, axes, seed, tuple(sorted(merged.items()))))
+        for protocol, rules in self.protocols:
+            for method, own in self.methods:
+                for variant, extra in self.variants:
+                    if variant in only and method not in only[variant]:
+                        continue
+                    for values in itertools.product(*(v for _, v in self.grid)):
+                        axes = tuple(zip(keys, values, strict=True))
+                        for seed in self.seeds:
+                            merged = dict(self.overrides)
+                            for layer in (rules, own, extra, axes):
+                                merged.update(layer)
+                            merged["seed"] = seed
+                            cell = Cell(
+                                protocol, method, variant, axes, seed, tuple(sorted(merged.items()))
+                            )
+                            out.append(cell)
         return out
 
 
@@ -197,26 +245,23 @@ def spec_from_mapping(
     merged = deep_merge(common or {}, definition)
     merged = deep_merge(merged, profiles.get(profile) or {})
     allowed = {"title", "methods", "variants", "grid", "overrides", "seeds", "analysis"}
-    allowed |= {"select_variants"}
+    allowed |= {"select_variants", "protocols", "select_protocols", "variant_methods"}
     unknown = sorted(set(merged) - allowed)
     if unknown:
         raise ConfigError(f"experiment {name}: unknown keys {unknown}; allowed {sorted(allowed)}")
-    variants_data = merged.get("variants") or {}
-    if not isinstance(variants_data, Mapping):
-        raise ConfigError(f"experiment {name}: variants must be a mapping. Found {variants_data!r}")
-    select = merged.get("select_variants")
-    if select is not None:
-        unknown_variants = sorted(
-            set(_tuple(select, f"{name}.select_variants")) - set(variants_data)
+    variants = _named_overrides(merged, "variants", name)
+    protocols = _named_overrides(merged, "protocols", name)
+    restrict = merged.get("variant_methods") or {}
+    if not isinstance(restrict, Mapping):
+        raise ConfigError(
+            f"experiment {name}: variant_methods must be a mapping. Found {restrict!r}"
         )
-        if unknown_variants:
-            raise ConfigError(
-                f"experiment {name}: select_variants names unknown {unknown_variants}"
-            )
-        variants_data = {v: o for v, o in variants_data.items() if v in set(select)}
-    variants = tuple(
-        (str(v), _overrides(o, f"{name}.variants.{v}")) for v, o in variants_data.items()
-    ) or (("", ()),)
+    selected = {v for v, _ in variants}
+    variant_methods = tuple(
+        (str(v), tuple(str(m) for m in _tuple(ms, f"{name}.variant_methods.{v}")))
+        for v, ms in restrict.items()
+        if v in selected or v not in (merged.get("variants") or {})  # unknown ones fail later
+    )
     grid_data = merged.get("grid") or {}
     if not isinstance(grid_data, Mapping):
         raise ConfigError(f"experiment {name}: grid must be a mapping. Found {grid_data!r}")
@@ -233,6 +278,27 @@ def spec_from_mapping(
         overrides=_overrides(merged.get("overrides"), f"{name}.overrides"),
         seeds=tuple(_tuple(merged.get("seeds", [0]), f"{name}.seeds")),
         analysis=_overrides(merged.get("analysis"), f"{name}.analysis"),
+        protocols=protocols,
+        variant_methods=variant_methods,
+    )
+
+
+def _named_overrides(
+    merged: Mapping[str, Any], key: str, name: str
+) -> tuple[tuple[str, Overrides], ...]:
+    """``variants`` or ``protocols``: named override sets, restricted by ``select_<key>``."""
+    data = merged.get(key) or {}
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"experiment {name}: {key} must be a mapping. Found {data!r}")
+    select = merged.get(f"select_{key}")
+    if select is not None:
+        chosen = _tuple(select, f"{name}.select_{key}")
+        unknown = sorted(set(chosen) - set(data))
+        if unknown:
+            raise ConfigError(f"experiment {name}: select_{key} names unknown {unknown}")
+        data = {k: v for k, v in data.items() if k in set(chosen)}
+    return tuple((str(k), _overrides(v, f"{name}.{key}.{k}")) for k, v in data.items()) or (
+        ("", ()),
     )
 
 
@@ -266,11 +332,13 @@ class Row:
     axes: tuple[tuple[str, Scalar], ...]
     seed: int
     job: str
+    protocol: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly form."""
         return {
             "experiment": self.experiment,
+            "protocol": self.protocol,
             "method": self.method,
             "variant": self.variant,
             "axes": dict(self.axes),
@@ -309,18 +377,26 @@ def _identity(overrides: Overrides) -> str:
 def plan_jobs(experiments: Sequence[ExperimentSpec]) -> Plan:
     """Every job of ``experiments``, each distinct resolved configuration once.
 
-    Job names are ``<method>[-<variant>][-<axis value>...]-seed<k>``; a name already taken by
-    a different configuration gets the experiment's name appended.
+    Job names are ``[<protocol>-]<method>[-<variant>][-<axis value>...]-seed<k>`` (a variant
+    without overrides is not named); a name already taken by a different configuration gets
+    the experiment's name appended.
     """
     by_identity: dict[str, JobSpec] = {}
     names: set[str] = set()
     rows: list[Row] = []
     for exp in experiments:
-        for method, variant, axes, seed, overrides in exp.cells():
+        plain = {v for v, o in exp.variants if not o}
+        for protocol, method, variant, axes, seed, overrides in exp.cells():
             identity = _identity(overrides)
             job = by_identity.get(identity)
             if job is None:
-                parts = [method, variant, *(_label(v, k) for k, v in axes), f"seed{seed}"]
+                parts = [
+                    protocol,
+                    method,
+                    "" if variant in plain else variant,
+                    *(_label(v, k) for k, v in axes),
+                    f"seed{seed}",
+                ]
                 name = "-".join(p for p in parts if p)
                 if name in names:
                     name = f"{name}-{exp.name}"
@@ -329,5 +405,5 @@ def plan_jobs(experiments: Sequence[ExperimentSpec]) -> Plan:
                 job = JobSpec(name, overrides)
                 by_identity[identity] = job
                 names.add(name)
-            rows.append(Row(exp.name, method, variant, axes, seed, job.name))
+            rows.append(Row(exp.name, method, variant, axes, seed, job.name, protocol))
     return Plan(tuple(by_identity.values()), tuple(rows), tuple(experiments))

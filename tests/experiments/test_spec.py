@@ -26,10 +26,10 @@ def test_profile_blocks_merge_over_the_definition():
     assert overrides == {"num-facilities": 4, "num-server-rounds": 5, "eval.final-days": 1.0}
     cells = spec.cells()
     assert len(cells) == 2 * 2 * 1
-    method, variant, _axes, seed, job = cells[0]
-    assert (method, variant, seed) == ("fedavg", "", 3)
-    assert dict(job)["fleet.heterogeneity"] == "iid"
-    assert dict(job)["strategy"] == "fedavg"
+    cell = cells[0]
+    assert (cell.protocol, cell.method, cell.variant, cell.seed) == ("", "fedavg", "", 3)
+    assert dict(cell.overrides)["fleet.heterogeneity"] == "iid"
+    assert dict(cell.overrides)["strategy"] == "fedavg"
     # without its own block the experiment takes the common profile as it is
     assert spec_from_mapping("het", data, "full", COMMON).seeds == (0, 1)
 
@@ -45,7 +45,7 @@ def test_methods_as_a_mapping_and_selected_variants():
     }
     spec = spec_from_mapping("byz", data, "quick", COMMON)
     assert [v for v, _ in spec.variants] == ["flip"]
-    jobs = [dict(c[4]) for c in spec.cells()]
+    jobs = [dict(c.overrides) for c in spec.cells()]
     assert {j["aggregation.trust"] for j in jobs if "aggregation.trust" in j} == {False}
     assert all(j["attack.kind"] == "sign-flip" for j in jobs)
     with pytest.raises(ConfigError, match="select_variants"):
@@ -70,6 +70,115 @@ def test_identical_jobs_of_two_experiments_run_once():
     shared = {r.job for r in rows_b if dict(r.axes)["fleet.heterogeneity"] == "full"}
     assert shared == {"fedavg-seed0", "fedavg-seed1"}
     assert {j.kind for j in plan.jobs} == {"federated"}
+
+
+PROTOCOLS = {"paper": {}, "credible": {"training.local-steps": 20, "training.lr": 0.05}}
+
+
+def test_protocols_cross_every_job_and_sit_between_experiment_and_method():
+    data = {
+        "methods": {
+            "fedavg": {"strategy": "fedavg"},
+            "big": {"strategy": "fedavg", "training.lr": 0.2},
+        },
+        "variants": {"main": {}, "short": {"training.local-steps": 2}},
+        "overrides": {"training.local-steps": 7, "training.batch-size": 32},
+        "protocols": PROTOCOLS,
+    }
+    spec = spec_from_mapping("t2", data, "quick", COMMON)
+    cells = spec.cells()
+    assert len(cells) == 2 * 2 * 2 * 2  # protocols x methods x variants x seeds
+    assert [c.protocol for c in cells[:8]] == ["paper"] * 8  # protocol outermost
+    by = {(c.protocol, c.method, c.variant, c.seed): dict(c.overrides) for c in cells}
+    # the experiment's overrides hold under the paper protocol (it sets nothing)
+    assert by[("paper", "fedavg", "main", 0)]["training.local-steps"] == 7
+    # the protocol wins over the experiment's overrides ...
+    assert by[("credible", "fedavg", "main", 0)]["training.local-steps"] == 20
+    assert by[("credible", "fedavg", "main", 0)]["training.batch-size"] == 32
+    # ... and methods and variants win over the protocol
+    assert by[("credible", "big", "main", 1)]["training.lr"] == 0.2
+    assert by[("credible", "fedavg", "short", 1)]["training.local-steps"] == 2
+    plan = plan_jobs([spec])
+    names = {j.name for j in plan.jobs}
+    assert "paper-fedavg-seed0" in names  # a variant without overrides is not named
+    # big + short sets every key the protocols differ in: one job for both protocols
+    assert "credible-big-short-seed1" not in names
+    shared = {r.job for r in plan.rows if (r.method, r.variant, r.seed) == ("big", "short", 1)}
+    assert shared == {"paper-big-short-seed1"}
+    assert len(plan.jobs) == 16 - 2
+    assert {r.protocol for r in plan.rows_of("t2")} == {"paper", "credible"}
+    assert plan.rows[0].to_dict()["protocol"] == "paper"
+
+
+def test_jobs_identical_across_protocols_and_experiments_are_shared():
+    protocols = {"paper": {}, "same": {"training.lr": 0.01}}  # 0.01 is the default lr
+    a = spec_from_mapping("a", {"methods": ["fedavg"], "protocols": protocols}, "quick", COMMON)
+    b = spec_from_mapping(
+        "b", {"methods": ["fedavg", "local"], "protocols": PROTOCOLS}, "quick", COMMON
+    )
+    plan = plan_jobs([a, b])
+    # a: one job per seed for both protocols; b adds local x 2 protocols and credible fedavg
+    assert len(plan.rows) == 2 * 2 + 2 * 2 * 2
+    assert len(plan.jobs) == 2 + 2 * 2 + 2
+    same = {r.job for r in plan.rows if r.method == "fedavg" and r.protocol in ("paper", "same")}
+    assert same == {"paper-fedavg-seed0", "paper-fedavg-seed1"}
+
+
+def test_profiles_select_and_change_protocols():
+    data = {"methods": ["fedavg"], "protocols": PROTOCOLS}
+    profile = {"select_protocols": ["credible"], "protocols": {"credible": {"training.lr": 0.1}}}
+    spec = spec_from_mapping("p", {**data, "profiles": {"quick": profile}}, "quick", COMMON)
+    assert [p for p, _ in spec.protocols] == ["credible"]
+    assert dict(dict(spec.protocols)["credible"]) == {
+        "training.local-steps": 20,
+        "training.lr": 0.1,
+    }
+    with pytest.raises(ConfigError, match="select_protocols"):
+        spec_from_mapping("p", {**data, "select_protocols": ["nope"]}, "quick", COMMON)
+    # no protocols at all: one unnamed protocol, job names as before
+    plain = plan_jobs([spec_from_mapping("p", {"methods": ["fedavg"]}, "quick", COMMON)])
+    assert {j.name for j in plain.jobs} == {"fedavg-seed0", "fedavg-seed1"}
+    assert {r.protocol for r in plain.rows} == {""}
+
+
+def test_variant_methods_restricts_a_variant():
+    data = {
+        "methods": ["fedavg", "hierfedcea"],
+        "variants": {
+            "clean": {},
+            "cluster": {"attack.kind": "sign-flip", "attack.tiers": "cluster"},
+        },
+        "variant_methods": {"cluster": ["hierfedcea"]},
+    }
+    cells = spec_from_mapping("byz", data, "quick", COMMON).cells()
+    assert {(c.method, c.variant) for c in cells} == {
+        ("fedavg", "clean"),
+        ("hierfedcea", "clean"),
+        ("hierfedcea", "cluster"),
+    }
+    # a restriction of a variant the profile does not select is dropped
+    quick = {**data, "select_variants": ["clean"]}
+    assert len(spec_from_mapping("byz", quick, "quick", COMMON).cells()) == 2 * 2
+    for bad in ({"nope": ["fedavg"]}, {"cluster": ["krum"]}, {"cluster": []}):
+        with pytest.raises(ConfigError, match="variant_methods"):
+            spec_from_mapping("byz", {**data, "variant_methods": bad}, "quick", COMMON)
+
+
+def test_load_plan_takes_the_top_level_protocols():
+    raw = {
+        "profile": "quick",
+        "output_dir": "x",
+        "protocols": PROTOCOLS,
+        "controls": {"clip_only": {"privacy.noise-global": 0.0}},
+        "profiles": {"quick": {"seeds": [0], "protocols": {"credible": {"training.lr": 0.1}}}},
+        "experiments": {"t": {"methods": ["fedavg"]}},
+    }
+    _, specs, plan = load_plan(raw)
+    assert [p for p, _ in specs[0].protocols] == ["paper", "credible"]
+    assert dict(dict(specs[0].protocols)["credible"])["training.lr"] == 0.1
+    assert sorted(j.name for j in plan.jobs) == ["credible-fedavg-seed0", "paper-fedavg-seed0"]
+    with pytest.raises(ConfigError, match="protocols"):
+        load_plan({**raw, "protocols": ["paper"]})
 
 
 def test_a_different_job_with_a_taken_name_gets_the_experiment_suffix():
