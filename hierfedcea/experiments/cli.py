@@ -8,9 +8,12 @@ Examples::
     hierfedcea-experiments experiment=byzantine profile=full \\
         'experiments.byzantine.seeds=[0,1]'                    # any key of the configs
     hierfedcea-experiments experiment=all profile=full run=false   # re-summarise only
+    hierfedcea-experiments experiment=all profile=full run=false summarize=false  # budget only
 
 Composes ``conf/experiments.yaml`` with ``conf/experiment/<experiment>.yaml``, plans the
-jobs of the chosen profile (shared jobs once), runs the unfinished ones
+jobs of the chosen profile (shared jobs once), prints their budget
+(:mod:`hierfedcea.experiments.budget`: jobs x facilities x rounds, evaluation days), runs the
+unfinished ones
 (:func:`hierfedcea.experiments.runner.execute`: few ``flwr run`` s plus the pooled
 baselines), writes ``summary/`` (JSON + CSV) and ``report/`` (``results.md`` + PNGs) under
 ``output_dir``, and prints a JSON line last.  ``hierfedcea-report`` writes the committed
@@ -28,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from hierfedcea.errors import ConfigError
+from hierfedcea.experiments.budget import format_budget, plan_budget
 from hierfedcea.experiments.runner import RunnerOptions, execute
 from hierfedcea.experiments.spec import (
     ExperimentSpec,
@@ -116,6 +120,9 @@ def run(raw: Mapping[str, Any]) -> dict[str, Any]:
     settings, specs, plan = load_plan(raw)
     out = Path(settings.output_dir).expanduser().resolve()
     t0 = time.perf_counter()
+    budget = plan_budget(plan)
+    if settings.echo:
+        print(f"budget of profile {settings.profile}:\n{format_budget(budget)}", flush=True)
     if settings.run:
         execute(plan, out, profile=settings.profile, options=settings.runner_options())
     record: dict[str, Any] = {
@@ -123,6 +130,7 @@ def run(raw: Mapping[str, Any]) -> dict[str, Any]:
         "profile": settings.profile,
         "experiments": [s.name for s in specs],
         "jobs": len(plan.jobs),
+        "budget": budget["total"],
     }
     if settings.summarize:
         from hierfedcea.experiments.summarize import summarize

@@ -4,11 +4,14 @@ Every method — federated (``flwr run``) or pooled — leaves the same ``config
 ``final.json``; federated jobs also leave ``rounds.jsonl``.  :class:`Outputs` maps each
 experiment's rows (from ``manifest.json``) to :class:`JobOutput` s that read those files
 lazily and answer the questions the analyses ask (fleet mean of a metric, a facility's
-per-round curve, which facilities attacked).
+per-round curve, which facilities attacked).  An experiment run under several protocols has
+rows of each; :meth:`Outputs.for_protocol` is the view of one protocol's rows, which is what
+every analysis reads.
 """
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 from collections.abc import Iterable, Iterator, Mapping
@@ -166,6 +169,7 @@ class RowOutput:
     axes: Mapping[str, Any]
     seed: int
     job: JobOutput
+    protocol: str = ""
 
 
 class Outputs:
@@ -175,6 +179,11 @@ class Outputs:
     ----------
     output_dir : Path
         The directory ``hierfedcea-experiments`` wrote (holding ``manifest.json``).
+
+    Attributes
+    ----------
+    protocol : str or None
+        The protocol this view shows (None: every row; see :meth:`for_protocol`).
     """
 
     def __init__(self, output_dir: Path) -> None:
@@ -184,6 +193,36 @@ class Outputs:
             raise ConfigError(f"no manifest.json in {self.output_dir}; run the experiments first")
         self.manifest: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))
         self._jobs: dict[str, JobOutput] = {}
+        self.protocol: str | None = None
+
+    @property
+    def protocols(self) -> list[str]:
+        """The protocols of the manifest's rows, in the order the experiments name them.
+
+        ``[""]`` for a run without protocols (or a manifest written before they existed).
+        """
+        named: list[str] = []
+        for meta in self.manifest.get("experiments", {}).values():
+            named += list(meta.get("protocols", {}))
+            named += [str(r.get("protocol", "")) for r in meta.get("rows", [])]
+        return list(dict.fromkeys(named)) or [""]
+
+    def protocol_overrides(self) -> dict[str, dict[str, Any]]:
+        """Each protocol's overrides as the experiments recorded them (first one wins)."""
+        out: dict[str, dict[str, Any]] = {p: {} for p in self.protocols}
+        for meta in self.manifest.get("experiments", {}).values():
+            for name, overrides in meta.get("protocols", {}).items():
+                out[name] = out.get(name) or dict(overrides)
+        return out
+
+    def for_protocol(self, protocol: str) -> Outputs:
+        """The view of one protocol's rows (same manifest, same cached job outputs)."""
+        view = copy.copy(self)  # shallow: shares the manifest and the job cache
+        view.protocol = protocol
+        return view
+
+    def _mine(self, row: Mapping[str, Any]) -> bool:
+        return self.protocol is None or str(row.get("protocol", "")) == self.protocol
 
     @property
     def profile(self) -> str:
@@ -196,12 +235,17 @@ class Outputs:
         return list(self.manifest.get("experiments", {}))
 
     def meta(self, experiment: str) -> dict[str, Any]:
-        """An experiment's manifest entry (title, analysis parameters, seeds, rows)."""
+        """An experiment's manifest entry (title, analysis parameters, seeds, rows).
+
+        In a protocol's view the rows are that protocol's.
+        """
         try:
             data: dict[str, Any] = self.manifest["experiments"][experiment]
         except KeyError:
             raise ConfigError(f"experiment {experiment!r} is not in {self.output_dir}") from None
-        return data
+        if self.protocol is None:
+            return data
+        return data | {"rows": [r for r in data["rows"] if self._mine(r)]}
 
     def job(self, name: str) -> JobOutput:
         """The outputs of job ``name``."""
@@ -219,7 +263,12 @@ class Outputs:
             if entry.get("status") != "done":
                 continue
             yield RowOutput(
-                row["method"], row["variant"], row["axes"], row["seed"], self.job(row["job"])
+                row["method"],
+                row["variant"],
+                row["axes"],
+                row["seed"],
+                self.job(row["job"]),
+                str(row.get("protocol", "")),
             )
 
     def missing(self, experiment: str) -> list[str]:

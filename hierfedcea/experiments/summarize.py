@@ -1,7 +1,11 @@
-"""Turn a run directory into summaries: ``summary/<experiment>.json`` and one CSV per table.
+"""Turn a run directory into summaries: ``summary/<protocol>/<experiment>.json`` and CSVs.
 
 The summaries are small (numbers, curves, no raw rounds) and are what ``results/`` commits:
 the report (:mod:`hierfedcea.experiments.report`) reads only them and the paper's figures.
+Every experiment is analysed once per protocol, on that protocol's rows; a run without
+protocols (one unnamed protocol) writes ``summary/<experiment>.json`` as before.
+``summary/run.json`` holds what is not per protocol: the runs' wall times, the budget
+(:mod:`hierfedcea.experiments.budget`), the protocols' overrides and the state audit.
 """
 
 from __future__ import annotations
@@ -11,15 +15,17 @@ import json
 import math
 import time
 from collections.abc import Iterable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from hierfedcea.experiments.analysis import ANALYSES
+from hierfedcea.experiments.budget import manifest_budget
 from hierfedcea.experiments.collect import Outputs
 from hierfedcea.experiments.integrity import StateAudit, audit_job, merge_audits
 from hierfedcea.results import atomic_write_json
 
-__all__ = ["busy_seconds", "read_summaries", "summarize", "write_csv"]
+__all__ = ["SummarySet", "busy_seconds", "read_summaries", "summarize", "write_csv"]
 
 
 def _cell(value: Any) -> Any:
@@ -40,59 +46,75 @@ def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
 
 
 def summarize(output_dir: Path, summary_dir: Path | None = None, *, echo: bool = True) -> Path:
-    """Analyse every experiment of ``output_dir``; return the summary directory.
+    """Analyse every experiment of ``output_dir`` under each protocol; return the summary dir.
 
-    Writes ``<summary_dir>/<experiment>.json`` (setup, tables, facts, curves, missing jobs),
-    ``<experiment>-<table>.csv`` and ``run.json`` (profile, wall times of the runs).
+    Writes ``<summary_dir>/<protocol>/<experiment>.json`` (setup, tables, facts, curves,
+    missing jobs) and ``<experiment>-<table>.csv`` beside it (directly in ``summary_dir``
+    for the unnamed protocol), and ``run.json`` (profile, protocols, wall times of the runs,
+    budget, state audit).
     """
     outputs = Outputs(output_dir)
     summary_dir = Path(summary_dir or outputs.output_dir / "summary")
     summary_dir.mkdir(parents=True, exist_ok=True)
-    for name in outputs.experiments:
-        analysis = ANALYSES.get(name)
-        if analysis is None:
-            continue
-        t0 = time.perf_counter()
-        summary = analysis(outputs, name).to_dict()
-        summary["profile"] = outputs.profile
-        atomic_write_json(summary_dir / f"{name}.json", summary)
-        for table, rows in summary["tables"].items():
-            write_csv(summary_dir / f"{name}-{table}.csv", rows)
-        if echo:
-            print(f"summary {name}: {time.perf_counter() - t0:.1f} s", flush=True)
+    for protocol in outputs.protocols:
+        view = outputs.for_protocol(protocol)
+        where = summary_dir / protocol if protocol else summary_dir
+        where.mkdir(parents=True, exist_ok=True)
+        for name in outputs.experiments:
+            analysis = ANALYSES.get(name)
+            if analysis is None or not view.meta(name)["rows"]:
+                continue
+            t0 = time.perf_counter()
+            summary = analysis(view, name).to_dict()
+            summary["profile"] = outputs.profile
+            summary["protocol"] = protocol
+            atomic_write_json(where / f"{name}.json", summary)
+            for table, rows in summary["tables"].items():
+                write_csv(where / f"{name}-{table}.csv", rows)
+            if echo:
+                label = f"{name} ({protocol})" if protocol else name
+                print(f"summary {label}: {time.perf_counter() - t0:.1f} s", flush=True)
+    atomic_write_json(summary_dir / "run.json", run_record(outputs))
+    return summary_dir
+
+
+def _seconds(outputs: Outputs, runs: dict[str, Any], protocol: str | None) -> dict[str, float]:
+    """Busy time of the runs that made each experiment's results in use (one protocol or all)."""
+    manifest = outputs.manifest
+    view = outputs if protocol is None else outputs.for_protocol(protocol)
+    out = {}
+    for e in outputs.experiments:
+        used = {str(manifest["jobs"].get(r["job"], {}).get("run")) for r in view.meta(e)["rows"]}
+        if view.meta(e)["rows"]:
+            out[e] = busy_seconds(runs[name] for name in used if name in runs)
+    return out
+
+
+def run_record(outputs: Outputs) -> dict[str, Any]:
+    """``run.json``: what the summaries of every protocol share (see the module docstring)."""
     manifest = outputs.manifest
     runs = manifest.get("runs", {})
-    audit = state_audit(outputs)
-    atomic_write_json(
-        summary_dir / "run.json",
-        {
-            "profile": outputs.profile,
-            "experiments": outputs.experiments,
-            "jobs": len(manifest.get("jobs", {})),
-            "runs": {
-                name: {k: v for k, v in info.items() if k != "jobs"} | {"jobs": len(info["jobs"])}
-                for name, info in runs.items()
-            },
-            "total_run_seconds": busy_seconds(runs.values()),
-            "jobs_per_experiment": {
-                e: len(manifest["experiments"][e]["rows"]) for e in outputs.experiments
-            },
-            # the runs that made the results in use (a superseded run is listed, not counted)
-            "experiment_seconds": {
-                e: busy_seconds(
-                    runs[name]
-                    for name in {
-                        str(manifest["jobs"].get(row["job"], {}).get("run"))
-                        for row in manifest["experiments"][e]["rows"]
-                    }
-                    if name in runs
-                )
-                for e in outputs.experiments
-            },
-            "state_audit": audit,
+    return {
+        "profile": outputs.profile,
+        "experiments": outputs.experiments,
+        "protocols": outputs.protocol_overrides(),
+        "jobs": len(manifest.get("jobs", {})),
+        "runs": {
+            name: {k: v for k, v in info.items() if k != "jobs"} | {"jobs": len(info["jobs"])}
+            for name, info in runs.items()
         },
-    )
-    return summary_dir
+        "total_run_seconds": busy_seconds(runs.values()),
+        "jobs_per_experiment": {
+            e: len(manifest["experiments"][e]["rows"]) for e in outputs.experiments
+        },
+        # the runs that made the results in use (a superseded run is listed, not counted)
+        "experiment_seconds": _seconds(outputs, runs, None),
+        "protocol_experiment_seconds": {
+            p: _seconds(outputs, runs, p) for p in outputs.protocols if p
+        },
+        "budget": manifest_budget(manifest),
+        "state_audit": state_audit(outputs),
+    }
 
 
 def state_audit(outputs: Outputs) -> dict[str, Any]:
@@ -118,8 +140,14 @@ def state_audit(outputs: Outputs) -> dict[str, Any]:
         ).to_dict()
         for e in outputs.experiments
     }
+    protocols: dict[str, dict[str, int]] = {}
+    for p in outputs.protocols:
+        view = outputs.for_protocol(p)
+        jobs = {r["job"] for e in outputs.experiments for r in view.meta(e)["rows"]}
+        protocols[p] = merge_audits(per_job[j] for j in sorted(jobs) if j in per_job).to_dict()
     return {
         "experiments": experiments,
+        "protocols": protocols,
         "runs": {run: merge_audits(a).to_dict() for run, a in sorted(by_run.items())},
         "total": merge_audits(per_job.values()).to_dict(),
     }
@@ -145,10 +173,53 @@ def busy_seconds(runs: Iterable[dict[str, Any]]) -> float:
     return total
 
 
-def read_summaries(summary_dir: Path) -> dict[str, dict[str, Any]]:
-    """Every ``<experiment>.json`` of ``summary_dir`` (and ``run.json`` as ``"_run"``)."""
-    out: dict[str, dict[str, Any]] = {}
-    for path in sorted(Path(summary_dir).glob("*.json")):
-        key = "_run" if path.stem == "run" else path.stem
-        out[key] = json.loads(path.read_text(encoding="utf-8"))
-    return out
+@dataclass
+class SummarySet:
+    """The summaries of one run directory (or of a committed ``results/``).
+
+    Attributes
+    ----------
+    run : dict
+        ``run.json`` (empty if absent).
+    protocols : dict
+        ``{protocol: {experiment: summary}}`` in the run's protocol order; the unnamed
+        protocol ``""`` holds the summaries written directly in the directory (a run
+        without protocols, or one summarised before they existed).
+    """
+
+    run: dict[str, Any] = field(default_factory=dict)
+    protocols: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
+
+    @property
+    def names(self) -> list[str]:
+        """The protocols that have summaries."""
+        return [p for p, s in self.protocols.items() if s]
+
+    def experiments(self) -> list[str]:
+        """Every experiment summarised under some protocol (first-seen order)."""
+        return list(dict.fromkeys(e for s in self.protocols.values() for e in s))
+
+
+def _read_dir(directory: Path) -> dict[str, dict[str, Any]]:
+    return {
+        path.stem: json.loads(path.read_text(encoding="utf-8"))
+        for path in sorted(directory.glob("*.json"))
+        if path.stem != "run"
+    }
+
+
+def read_summaries(summary_dir: Path) -> SummarySet:
+    """Every summary of ``summary_dir`` (see :class:`SummarySet`)."""
+    summary_dir = Path(summary_dir)
+    run_path = summary_dir / "run.json"
+    run = json.loads(run_path.read_text(encoding="utf-8")) if run_path.exists() else {}
+    found = {p.name: _read_dir(p) for p in sorted(summary_dir.iterdir()) if p.is_dir()}
+    order = [p for p in run.get("protocols", {}) if p in found]
+    protocols: dict[str, dict[str, dict[str, Any]]] = {}
+    top = _read_dir(summary_dir)
+    if top:
+        protocols[""] = top
+    for name in order + sorted(set(found) - set(order)):
+        if found[name]:
+            protocols[name] = found[name]
+    return SummarySet(run, protocols)

@@ -2,59 +2,16 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from hierfedcea.config import RunConfig, to_run_config, with_overrides
 from hierfedcea.experiments.analysis import coldstart as cold
 from hierfedcea.experiments.analysis.table2 import analyze_table2, method_metrics
 from hierfedcea.experiments.collect import JobOutput, Outputs
 from hierfedcea.experiments.report import evaluate_claims, load_paper
-from hierfedcea.results import JobRecorder
-
-K = 4
-IDS = [f"F{i:02d}" for i in range(K)]
-
-
-def write_job(
-    root: Path, name: str, overrides: dict, rmse: list[float], curve: list[list[float]]
-) -> Path:
-    """A job directory as a run leaves it: config.json, rounds.jsonl (curve[r][k]), final.json."""
-    cfg = with_overrides(RunConfig(), {"num-facilities": K, **overrides})
-    rec = JobRecorder(root / name)
-    rec.write_config({"run_config": to_run_config(cfg), "job": name, "index": 0})
-    for r, values in enumerate(curve, start=1):
-        rec.append_round(
-            {
-                "round": r,
-                "eval_model_round": r - 1,
-                "facilities": {
-                    fid: {"eval.rmse_vpd_kpa": v}
-                    for fid, v in zip(IDS, values, strict=True)
-                    if v is not None
-                },
-                "bytes_up": {},
-                "bytes_down": {},
-            }
-        )
-    rec.write_final(
-        {
-            "facilities": {
-                fid: {
-                    "rmse_vpd_kpa": v,
-                    "std_vpd_kpa": v,
-                    "overshoot_pct": 10.0,
-                    "energy_kwh_m2_day": 2.0,
-                }
-                for fid, v in zip(IDS, rmse, strict=True)
-            }
-        }
-    )
-    rec.close()
-    return root / name
+from tests.experiments._fake import IDS, K, write_job, write_manifest
 
 
 def test_rounds_to_threshold_reads_the_model_round(tmp_path):
@@ -70,15 +27,7 @@ def test_rounds_to_threshold_reads_the_model_round(tmp_path):
 
 
 def manifest(root: Path, rows: list[dict], jobs: dict[str, dict]) -> None:
-    (root / "manifest.json").write_text(
-        json.dumps(
-            {
-                "profile": "hand",
-                "experiments": {"table2": {"rows": rows, "analysis": {}}},
-                "jobs": jobs,
-            }
-        )
-    )
+    write_manifest(root, {"table2": {"rows": rows, "analysis": {}}}, jobs)
 
 
 def test_table2_energy_reduction_and_wilcoxon_pairing(tmp_path):

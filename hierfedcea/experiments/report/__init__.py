@@ -123,9 +123,10 @@ def write_report(
         Also copy the summaries (JSON and CSV) here (e.g. ``results/``).
     """
     summary_dir = Path(summary_dir).resolve()
-    summaries = read_summaries(summary_dir)
-    if not any(k != "_run" for k in summaries):
+    sset = read_summaries(summary_dir)
+    if not sset.names:
         raise FileNotFoundError(f"no experiment summaries in {summary_dir}")
+    summaries = {**sset.protocols[sset.names[0]], "_run": sset.run}
     target = (
         Path(docs)
         if docs is not None
