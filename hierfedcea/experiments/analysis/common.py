@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from hierfedcea.experiments.collect import JobOutput, Outputs, RowOutput
-from hierfedcea.experiments.stats import mean_ci, paired_wilcoxon
+from hierfedcea.experiments.stats import mean_ci, paired_difference, paired_wilcoxon
 from hierfedcea.sim.plant import DT_S
 
 __all__ = [
@@ -21,6 +21,8 @@ __all__ = [
     "finite",
     "mean_curve",
     "paired_facility_values",
+    "paired_fields",
+    "seed_values",
     "setup_of",
     "wilcoxon_fields",
 ]
@@ -103,6 +105,46 @@ def ci_fields(prefix: str, values: Sequence[float]) -> dict[str, float]:
     """``{prefix_mean, prefix_ci95, prefix_n}`` of ``values`` (half-width of the 95 % CI)."""
     ci = mean_ci(values)
     return {f"{prefix}_mean": ci.mean, f"{prefix}_ci95": ci.half_width, f"{prefix}_n": ci.n}
+
+
+def seed_values(
+    jobs: Mapping[int, JobOutput], value: Callable[[JobOutput], float]
+) -> dict[int, float]:
+    """``{seed: value(job)}`` (e.g. the fleet-mean final RMSE of each seed's job)."""
+    return {s: float(value(j)) for s, j in sorted(jobs.items())}
+
+
+def paired_fields(
+    prefix: str, a: Mapping[int, float], b: Mapping[int, float], *, pct: bool = False
+) -> dict[str, Any]:
+    """The paired difference ``a - b`` over the seeds both have, with its 95 % t interval.
+
+    Pairing is by seed: a seed draws the fleet, the initial model, the data and the noise,
+    so two methods' jobs of one seed differ only by the method, and the seeds are the
+    independent replicates (a seed's facilities share one model; pairing them as
+    independent (seed, facility) pairs would overstate the evidence).  ``pct``: the
+    per-seed difference is ``100 (a / b - 1)`` instead.
+
+    Returns ``{prefix}_mean``, ``_ci95`` (half-width), ``_low``, ``_high``, ``_n``, the
+    ``_by_seed`` differences and the ``_verdict`` (``lower`` / ``higher`` / ``no difference
+    measured``, :func:`hierfedcea.experiments.stats.difference_verdict`).
+    """
+    seeds = sorted(set(a) & set(b))
+    if pct:
+        diffs = [100.0 * (a[s] / b[s] - 1.0) if b[s] else math.nan for s in seeds]
+    else:
+        diffs = [a[s] - b[s] for s in seeds]
+    d = paired_difference(diffs, [0.0] * len(diffs))
+    half = (d.high - d.mean) if math.isfinite(d.high) else math.nan
+    return {
+        f"{prefix}_mean": d.mean,
+        f"{prefix}_ci95": half,
+        f"{prefix}_low": d.low,
+        f"{prefix}_high": d.high,
+        f"{prefix}_n": d.n,
+        f"{prefix}_by_seed": dict(zip((str(s) for s in seeds), diffs, strict=True)),
+        f"{prefix}_verdict": d.verdict,
+    }
 
 
 def paired_facility_values(

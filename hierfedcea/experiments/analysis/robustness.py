@@ -10,15 +10,25 @@ Communication
 Byzantine
     Final fleet-mean RMSE of VPD over the *honest* facilities (attackers excluded), and its
     change against the same method without attack, paired by seed.  For HierFedCEA, the
-    trust scores the server gave attackers and honest facilities (mean over rounds).
+    trust scores the server gave attackers and honest facilities (mean over rounds).  Each
+    attack (kind, fraction, tiers attacked) compares every HierFedCEA method (with and
+    without FLTrust's norm rescaling) with every other method on that change, paired by
+    seed, with its 95 % t interval and verdict.
 Ablations
-    Each variant's final RMSE, worst facility and rounds to the threshold; Wilcoxon of
-    per-facility RMSE against full HierFedCEA, paired by (seed, facility).
+    Each variant's final RMSE, worst facility and rounds to the threshold (absolute and
+    relative to the round-0 model); its difference from full HierFedCEA paired by seed
+    (t interval, verdict) and the Wilcoxon of per-facility RMSE paired by (seed, facility);
+    for every HierFedCEA method the refinement's moves and flip-backs per run.
+Refinement moves
+    From the strategy's per-round report (``rounds.jsonl`` ``strategy.moves``: facility,
+    source and target cluster of every reassignment): *moves* per run, and *flip-backs*, a
+    move of a facility into a cluster it had left before in the same run.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Mapping
 from typing import Any
 
 import numpy as np
@@ -30,6 +40,7 @@ from hierfedcea.experiments.analysis.common import (
     ci_fields,
     finite,
     paired_facility_values,
+    paired_fields,
     wilcoxon_fields,
 )
 from hierfedcea.experiments.analysis.table2 import method_metrics
@@ -38,7 +49,13 @@ from hierfedcea.methods import tier_map_for
 from hierfedcea.model import PIDMLP
 from hierfedcea.tiers import SHARED_TIERS
 
-__all__ = ["analyze_ablations", "analyze_byzantine", "analyze_communication", "payload_values"]
+__all__ = [
+    "analyze_ablations",
+    "analyze_byzantine",
+    "analyze_communication",
+    "payload_values",
+    "refinement_moves",
+]
 
 _FLOAT32_BYTES = 4
 
@@ -132,6 +149,10 @@ def _trust(job: JobOutput) -> dict[str, float]:
     }
 
 
+def _is_hierfedcea(job: JobOutput) -> bool:
+    return job.config.strategy.name == "hierfedcea"
+
+
 def analyze_byzantine(outputs: Outputs, experiment: str = "byzantine") -> Summary:
     """Honest facilities' RMSE under each attack and fraction, against no attack."""
     meta, summary, rows = begin(outputs, experiment)
@@ -140,77 +161,153 @@ def analyze_byzantine(outputs: Outputs, experiment: str = "byzantine") -> Summar
     cells = by_method_seed(rows, key=lambda r: (r.method, r.variant))
     methods = list(dict.fromkeys(r["method"] for r in meta["rows"]))
     variants = list(dict.fromkeys(r["variant"] for r in meta["rows"]))
+    clean_name = str(meta.get("analysis", {}).get("clean-variant", "clean"))
     table = []
     series: dict[str, Any] = {}
+    changes: dict[tuple[str, str], dict[int, float]] = {}
     for method in methods:
-        clean = cells.get((method, "clean"), {})
+        clean = cells.get((method, clean_name), {})
         base = {s: j.fleet_mean("rmse_vpd_kpa", _honest(j)) for s, j in clean.items()}
         for variant in variants:
             seeds = cells.get((method, variant), {})
             if not seeds:
                 continue
-            cfg = next(iter(seeds.values())).config
+            first = next(iter(seeds.values()))
+            cfg = first.config
             rmse = {s: j.fleet_mean("rmse_vpd_kpa", _honest(j)) for s, j in seeds.items()}
             row: dict[str, Any] = {
                 "method": method,
                 "variant": variant,
                 "attack": cfg.attack.kind,
                 "fraction": cfg.attack.fraction,
-                "attackers": len(next(iter(seeds.values())).attackers),
+                "tiers": cfg.attack.tiers,
+                "trust_normalize": cfg.strategy.trust_normalize and cfg.strategy.trust,
+                "attackers": len(first.attackers),
                 "seeds": sorted(seeds),
             }
             row.update(ci_fields("honest_rmse_vpd_kpa", list(rmse.values())))
-            common = sorted(set(rmse) & set(base))
-            row.update(
-                ci_fields(
-                    "change_vs_clean_pct", [100.0 * (rmse[s] / base[s] - 1.0) for s in common]
-                )
-            )
-            if cfg.strategy.name == "hierfedcea" and cfg.attack.kind != "none":
+            change = paired_fields("change_vs_clean_pct", rmse, base, pct=True)
+            changes[(method, variant)] = {
+                int(s): v for s, v in change.pop("change_vs_clean_pct_by_seed").items()
+            }
+            row.update(change)
+            if _is_hierfedcea(first) and cfg.attack.kind != "none":
                 trust = [_trust(j) for j in seeds.values()]
                 for key in ("trust_attackers", "trust_honest", "zero_trust_attackers_pct"):
                     row[key] = float(np.mean(finite(t[key] for t in trust) or [math.nan]))
             for job in seeds.values():
                 job.drop_rounds()
             table.append(row)
-            series.setdefault(f"{method}:{cfg.attack.kind}", {"x": [], "y": []})
-            series[f"{method}:{cfg.attack.kind}"]["x"].append(cfg.attack.fraction)
-            series[f"{method}:{cfg.attack.kind}"]["y"].append(row["honest_rmse_vpd_kpa_mean"])
+            label = f"{method}:{cfg.attack.kind}:{cfg.attack.tiers}"
+            series.setdefault(label, {"x": [], "y": []})
+            series[label]["x"].append(cfg.attack.fraction)
+            series[label]["y"].append(row["honest_rmse_vpd_kpa_mean"])
     summary.tables["main"] = table
+    summary.tables["versus"] = _versus(table, changes, cells)
     summary.series["honest_rmse"] = series
-    summary.facts = {"rows": {f"{r['method']}:{r['variant']}": r for r in table}}
+    summary.facts = {
+        "rows": {f"{r['method']}:{r['variant']}": r for r in table},
+        "versus": summary.tables["versus"],
+    }
     return summary
 
 
+def _versus(
+    table: list[dict[str, Any]],
+    changes: Mapping[tuple[str, str], dict[int, float]],
+    cells: Mapping[tuple[str, str], dict[int, JobOutput]],
+) -> list[dict[str, Any]]:
+    """Every HierFedCEA method against every other method, per attack: change difference."""
+    out = []
+    for row in table:
+        if row["attack"] == "none":
+            continue
+        subject = (row["method"], row["variant"])
+        if not _is_hierfedcea(next(iter(cells[subject].values()))):
+            continue
+        for other in table:
+            if other["variant"] != row["variant"] or other["method"] == row["method"]:
+                continue
+            entry = {
+                "variant": row["variant"],
+                "attack": row["attack"],
+                "fraction": row["fraction"],
+                "tiers": row["tiers"],
+                "method": row["method"],
+                "against": other["method"],
+            }
+            entry.update(
+                paired_fields(
+                    "change_diff_pct",
+                    changes[subject],
+                    changes[(other["method"], other["variant"])],
+                )
+            )
+            out.append(entry)
+    return out
+
+
+def refinement_moves(records: Iterable[Mapping[str, Any]]) -> dict[str, int]:
+    """Moves, flip-backs, facilities moved and refinements of one run's strategy reports.
+
+    A *flip-back* is a move of a facility into a cluster it left earlier in the run
+    (``records`` are ``rounds.jsonl`` records, in any order).
+    """
+    left: dict[str, set[str]] = {}
+    moves = flips = refinements = 0
+    for record in sorted(records, key=lambda r: int(r.get("round", 0))):
+        report = record.get("strategy") or {}
+        refinements += bool(report.get("refined"))
+        for move in report.get("moves", []):
+            facility, source, target = move["facility"], move["source"], move["target"]
+            moves += 1
+            flips += target in left.get(facility, set())
+            left.setdefault(facility, set()).add(source)
+    return {
+        "moves": moves,
+        "flip_backs": flips,
+        "facilities_moved": len(left),
+        "refinements": refinements,
+    }
+
+
 def analyze_ablations(outputs: Outputs, experiment: str = "ablations") -> Summary:
-    """Each HierFedCEA ablation against the full method."""
+    """Each HierFedCEA ablation (and variant) against the full method."""
     meta, summary, rows = begin(outputs, experiment)
     if not rows:
         return summary
-    threshold = float(meta.get("analysis", {}).get("threshold-kpa", 0.10))
+    params = meta.get("analysis", {})
+    threshold = float(params.get("threshold-kpa", 0.10))
+    relative = float(params.get("relative-threshold", 0.9))
     jobs = by_method_seed(rows)
     methods = list(dict.fromkeys(r["method"] for r in meta["rows"]))
-    full = methods[0]
+    full = str(params.get("full", methods[0]))
+    per_all = {
+        m: {s: method_metrics(j, threshold, relative) for s, j in jobs[m].items()} for m in jobs
+    }
+    fleet = {m: {s: v["rmse_vpd_kpa"] for s, v in p.items()} for m, p in per_all.items()}
     table = []
     for method in methods:
         seeds = jobs.get(method, {})
-        per = {s: method_metrics(j, threshold) for s, j in seeds.items()}
+        per = per_all.get(method, {})
         row: dict[str, Any] = {"method": method, "seeds": sorted(seeds)}
         for metric in ("rmse_vpd_kpa", "worst_rmse_vpd_kpa", "energy_kwh_m2_day"):
             row.update(ci_fields(metric, [per[s][metric] for s in sorted(per)]))
-        rounds = [per[s]["rounds_to_threshold"] for s in sorted(per)]
-        row["rounds_to_threshold"] = rounds
+        row["rounds_to_threshold"] = [per[s]["rounds_to_threshold"] for s in sorted(per)]
+        row["rounds_to_relative"] = [per[s]["rounds_to_relative"] for s in sorted(per)]
+        row.update(
+            ci_fields("round0_rmse_vpd_kpa", [per[s]["round0_rmse_vpd_kpa"] for s in sorted(per)])
+        )
+        if seeds and _is_hierfedcea(next(iter(seeds.values()))):
+            counts = [refinement_moves(seeds[s].rounds()) for s in sorted(seeds)]
+            for key in ("moves", "flip_backs", "facilities_moved", "refinements"):
+                row[key] = [c[key] for c in counts]
+                row.update(ci_fields(key, [float(c[key]) for c in counts]))
         if method != full and full in jobs:
             a, b = paired_facility_values(seeds, jobs[full], "rmse_vpd_kpa")
             row.update(wilcoxon_fields(f"wilcoxon_vs_{full}", a, b))
-            base = {s: j.fleet_mean("rmse_vpd_kpa") for s, j in jobs[full].items()}
-            common = sorted(set(per) & set(base))
-            row.update(
-                ci_fields(
-                    "change_vs_full_pct",
-                    [100.0 * (per[s]["rmse_vpd_kpa"] / base[s] - 1.0) for s in common],
-                )
-            )
+            row.update(paired_fields("vs_full_kpa", fleet[method], fleet[full]))
+            row.update(paired_fields("change_vs_full_pct", fleet[method], fleet[full], pct=True))
         for job in seeds.values():
             job.drop_rounds()
         table.append(row)
@@ -218,6 +315,7 @@ def analyze_ablations(outputs: Outputs, experiment: str = "ablations") -> Summar
     summary.facts = {
         "full": full,
         "threshold_kpa": threshold,
+        "relative_threshold": relative,
         "methods": {r["method"]: r for r in table},
     }
     return summary
