@@ -155,8 +155,11 @@ def paired_wilcoxon(
     """Wilcoxon signed-rank test of ``a`` against ``b`` (same length, paired by position).
 
     Pairs where either value is not finite are dropped; zero differences are dropped before
-    ranking (``zero_method="wilcox"``).  scipy picks the exact null distribution for small
-    samples without ties and the normal approximation otherwise.
+    ranking (``zero_method="wilcox"``).  The null distribution is the exact one for at most
+    50 non-zero differences without ties, the normal approximation (with scipy's tie
+    correction) otherwise.  Chosen here, not left to scipy: scipy >= 1.15 answers small
+    samples with ties by a permutation test over ``2^n`` sign flips, which takes seconds to
+    minutes per call for the 20-50 pairs of a few seeds' facilities.
 
     Raises
     ------
@@ -174,7 +177,15 @@ def paired_wilcoxon(
     median = float(np.median(d)) if n_pairs else math.nan
     if nonzero == 0:
         return WilcoxonResult(math.nan, math.nan, n_pairs, 0, median)
-    res = st.wilcoxon(x[keep], y[keep], zero_method="wilcox", alternative="two-sided")
+    nz = np.abs(d[d != 0.0])
+    exact = nonzero <= 50 and np.unique(nz).size == nz.size and nonzero == n_pairs
+    res = st.wilcoxon(
+        x[keep],
+        y[keep],
+        zero_method="wilcox",
+        alternative="two-sided",
+        method="exact" if exact else "approx",
+    )
     return WilcoxonResult(float(res.statistic), float(res.pvalue), n_pairs, nonzero, median)
 
 

@@ -64,6 +64,18 @@ def test_wilcoxon_matches_scipy_and_the_exact_null():
     assert exact.pvalue == pytest.approx(2 / 32)
 
 
+def test_wilcoxon_with_ties_is_the_normal_approximation():
+    # 12 identical differences (ties): the normal approximation with scipy's tie
+    # correction, not a permutation test over 2^12 sign flips
+    d = np.full(12, 0.001)
+    res = paired_wilcoxon(0.07 + d, np.full(12, 0.07))
+    ref = st.wilcoxon(0.07 + d, np.full(12, 0.07), method="approx")
+    assert res.pvalue == pytest.approx(ref.pvalue)
+    n = 12  # all ranks tied at 6.5: T+ = 78, sd = sqrt(n(n+1)(2n+1)/24 - sum(t^3 - t)/48)
+    z = (78 - n * (n + 1) / 4) / math.sqrt(n * (n + 1) * (2 * n + 1) / 24 - (n**3 - n) / 48)
+    assert res.pvalue == pytest.approx(2 * st.norm.sf(z))
+
+
 def test_wilcoxon_drops_non_finite_pairs_and_zero_differences():
     res = paired_wilcoxon([1.0, 2.0, math.nan, 3.0, 5.0], [1.0, 1.0, 0.0, 1.0, 1.0])
     assert res.n_pairs == 4
