@@ -89,7 +89,15 @@ def test_cold_start_days_to_85_percent(tmp_path, monkeypatch):
     assert days_to_fraction(c["days"], c["performance"], c["fleet_performance"]) == 4.0
 
 
-def _summaries(p_equiv: float, h: float, c: float, rounds_h: float | None) -> dict:
+def _summaries(
+    equiv: tuple[float, float],
+    h: float,
+    c: float,
+    gap: tuple[float, float],
+    rounds_h: float | None,
+    diff: tuple[float, float] = (-0.03, -0.02),
+) -> dict:
+    """One protocol's Table II facts with the paired intervals the verdicts read."""
     paper = load_paper()
     methods = {}
     for m in paper["table2"]["methods"]:
@@ -101,12 +109,28 @@ def _summaries(p_equiv: float, h: float, c: float, rounds_h: float | None) -> di
             "energy_reduction_pct_ci95": 5.0,
             "rounds_median": {"hierfedcea": rounds_h, "fedavg": None}.get(m, 50.0),
             "rounds_label": "x",
-            "wilcoxon_vs_current-tl_p": p_equiv,
-            "wilcoxon_vs_current-tl_median_diff": 0.001,
+            "rounds_to_relative_median": {"hierfedcea": 10.0, "fedavg": 30.0}.get(m, 20.0),
+            "rounds_to_relative_label": "y",
+            "wilcoxon_vs_current-tl_p": 0.4,
             "wilcoxon_vs_current-tl_pairs": 150,
+            "vs_current-tl_mean": sum(equiv) / 2,
+            "vs_current-tl_low": equiv[0],
+            "vs_current-tl_high": equiv[1],
+            "vs_current-tl_n": 5,
         }
     vs = {
-        m: {"wilcoxon_p": 0.001, "wilcoxon_median_diff": -0.01, "wilcoxon_pairs": 150}
+        m: {
+            "wilcoxon_p": 0.001,
+            "wilcoxon_pairs": 150,
+            "diff_mean": sum(diff) / 2,
+            "diff_low": diff[0],
+            "diff_high": diff[1],
+            "diff_n": 5,
+            "pct_mean": sum(gap) / 2,
+            "pct_low": gap[0],
+            "pct_high": gap[1],
+            "pct_n": 5,
+        }
         for m in methods
     }
     facts = {
@@ -114,22 +138,39 @@ def _summaries(p_equiv: float, h: float, c: float, rounds_h: float | None) -> di
         "hierfedcea_vs": vs,
         "wilcoxon_against": "current-tl",
         "rounds_T": 100,
+        "kendall_w_federated": {"w": 0.2, "pvalue": 0.4, "seeds": 5},
     }
-    return {"table2": {"facts": facts | {"threshold_kpa": 0.1}}}
+    return {"table2": {"facts": facts | {"threshold_kpa": 0.1, "relative_threshold": 0.9}}}
 
 
 def test_verdicts_follow_the_rules():
     paper = load_paper()
-    claims = {c.key: c for c in evaluate_claims(_summaries(0.4, 0.066, 0.064, 50.0), paper)}
-    assert claims["equivalent-to-current-tl"].verdict == "reproduced"  # p >= 0.05
-    assert claims["within-6pct-of-centralized"].verdict == "reproduced"  # +3.1 %
-    assert claims["hierfedcea-beats-fedavg"].verdict == "reproduced"  # p < 0.05, -27 % vs -31 %
+    s = _summaries((-0.002, 0.003), 0.066, 0.064, (1.0, 5.0), 50.0)
+    claims = {c.key: c for c in evaluate_claims(s, paper)}
+    # an interval spanning zero is "no difference measured", even for the equivalence claim
+    assert claims["equivalent-to-current-tl"].verdict == "no difference measured"
+    assert claims["within-6pct-of-centralized"].verdict == "reproduced"  # [1, 5] % <= 6 %
+    assert claims["hierfedcea-beats-fedavg"].verdict == "reproduced"  # below 0, -27 % vs -31 %
     assert claims["rounds-hierfedcea"].verdict == "reproduced"  # 50 in 40-60
     # FedAvg not reached in T = 100: the speed-up is at least 100 / 50 = 2x < 0.75 x 3.6
     assert claims["speedup-vs-fedavg"].verdict == "differs"
     assert claims["speedup-vs-fedavg"].ours.startswith(">= 2.0x")
-    claims = {c.key: c for c in evaluate_claims(_summaries(0.01, 0.075, 0.064, 0.0), paper)}
-    assert claims["equivalent-to-current-tl"].verdict == "not reproduced"
-    assert claims["within-6pct-of-centralized"].verdict == "not reproduced"  # +17 %
+    # the seeds do not agree on a ranking (W's p = 0.4): no ranking is measured
+    assert claims["federated-ranking"].verdict == "no difference measured"
+    s = _summaries((0.001, 0.01), 0.075, 0.064, (10.0, 25.0), 0.0)
+    claims = {c.key: c for c in evaluate_claims(s, paper)}
+    assert claims["equivalent-to-current-tl"].verdict == "not reproduced"  # a difference
+    assert claims["within-6pct-of-centralized"].verdict == "not reproduced"  # [10, 25] %
     assert claims["rounds-hierfedcea"].verdict == "not reproduced"  # met by the initial model
+    # then the speed-up is measured at 0.9 x round 0: 30 / 10 = 3x >= 0.75 x 3.6
+    assert claims["speedup-vs-fedavg"].verdict == "reproduced"
+    assert "0.9 x the round-0 RMSE" in claims["speedup-vs-fedavg"].ours
     assert claims["rmse-hierfedcea"].verdict == "differs"  # 0.075 +- .002 vs 0.068 +- .003
+    for diff, verdict in [
+        ((-0.01, 0.004), "no difference measured"),
+        ((0.01, 0.02), "not reproduced"),
+    ]:
+        s = _summaries((-0.002, 0.003), 0.066, 0.064, (-3.0, 2.0), 50.0, diff)
+        claims = {c.key: c for c in evaluate_claims(s, paper)}
+        assert claims["hierfedcea-beats-fedavg"].verdict == verdict
+        assert claims["within-6pct-of-centralized"].verdict == "no difference measured"

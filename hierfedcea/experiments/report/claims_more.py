@@ -8,18 +8,21 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import Any
 
 from hierfedcea.experiments.report.claims import (
-    ALPHA,
     DIFFERS,
+    NO_DIFFERENCE,
     NOT_REPRODUCED,
     REPRODUCED,
     Claim,
     Paper,
     Summaries,
     _ok,
+    paired,
 )
 from hierfedcea.experiments.report.format import ci, num, pct, pvalue
+from hierfedcea.experiments.stats import HIGHER, LOWER
 
 __all__ = ["MORE_CHECKS"]
 
@@ -55,16 +58,14 @@ def _heterogeneity(s: Summaries, paper: Paper) -> list[Claim]:
     h, f = deg.get("hierfedcea"), deg.get("fedavg")
     if h is not None and f is not None:
         hm, fm = h["degradation_pct_mean"], f["degradation_pct_mean"]
-        hh = h["degradation_pct_ci95"] if _ok(h["degradation_pct_ci95"]) else 0.0
-        fh = f["degradation_pct_ci95"] if _ok(f["degradation_pct_ci95"]) else 0.0
-        if not (_ok(hm) and _ok(fm)):
-            verdict, why = NOT_REPRODUCED, "no value"
-        elif hm + hh < fm - fh:
-            verdict, why = REPRODUCED, "HierFedCEA's interval lies below FedAvg's"
-        elif hm < fm:
-            verdict, why = DIFFERS, "smaller on average, intervals overlap"
+        direction, text = paired(f, "hierfedcea_minus", 1, " points")
+        if direction == NO_DIFFERENCE:
+            verdict = NO_DIFFERENCE
+            why = f"the interval of the paired difference spans zero ({text})"
+        elif direction == LOWER:
+            verdict, why = REPRODUCED, f"HierFedCEA degrades less ({text})"
         else:
-            verdict, why = NOT_REPRODUCED, "HierFedCEA degrades as much or more"
+            verdict, why = NOT_REPRODUCED, f"HierFedCEA degrades more ({text})"
         out.append(
             Claim(
                 "heterogeneity-graceful",
@@ -72,7 +73,7 @@ def _heterogeneity(s: Summaries, paper: Paper) -> list[Claim]:
                 "HierFedCEA degrades more gracefully than FedAvg under heterogeneity",
                 ref["cite"],
                 "+12 % vs +47 %",
-                f"{pct(hm)} vs {pct(fm)}",
+                f"{pct(hm)} vs {pct(fm)}; difference per seed {text}",
                 verdict,
                 why,
             )
@@ -80,17 +81,37 @@ def _heterogeneity(s: Summaries, paper: Paper) -> list[Claim]:
     return out
 
 
+def _clip_text(row: dict[str, Any]) -> str:
+    if "delta_vs_clip_pct_mean" not in row:
+        return ""
+    _, text = paired(row, "delta_vs_clip_pct", 1, " %")
+    return f"; against clip-only {text}"
+
+
 def _privacy(s: Summaries, paper: Paper) -> list[Claim]:
     rows = s.get("privacy", {}).get("facts", {}).get("rows", {})
     ref = paper["privacy"]
-    by_eps = {r["target_epsilon_joint"]: r for r in rows.values() if r["method"] == "hierfedcea"}
+    by_eps = {
+        r["target_epsilon_joint"]: r
+        for r in rows.values()
+        if r["method"] == "hierfedcea" and not r.get("clip_only")
+    }
     out = []
     r4, r2 = by_eps.get(4.0), by_eps.get(2.0)
     if r4 is not None and "delta_vs_inf_pct_mean" in r4:
         mean, half = r4["delta_vs_inf_pct_mean"], r4["delta_vs_inf_pct_ci95"]
-        p = r4.get("wilcoxon_vs_inf_p", math.nan)
+        direction, text = paired(r4, "delta_vs_inf_pct", 1, " %")
         claimed = ref["eps4_delta_pct"]
         close = _ok(mean) and abs(mean - claimed) <= max(half if _ok(half) else 0.0, 2.0)
+        if direction == NO_DIFFERENCE:
+            verdict, why = NO_DIFFERENCE, f"the interval spans zero ({text})"
+        elif direction == LOWER:
+            verdict = NOT_REPRODUCED
+            why = "DP lowers RMSE: the opposite of a cost (the clip-only control says why)"
+        elif close:
+            verdict, why = REPRODUCED, "a cost within max(95 % CI, 2 points) of the paper's"
+        else:
+            verdict, why = DIFFERS, "a cost outside max(95 % CI, 2 points) of the paper's"
         out.append(
             Claim(
                 "privacy-eps4",
@@ -98,15 +119,18 @@ def _privacy(s: Summaries, paper: Paper) -> list[Claim]:
                 "At epsilon = 4 RMSE_VPD rises by 0.003 kPa (4.4 %) over no privacy",
                 ref["cite"],
                 f"+{ref['eps4_delta_kpa']} kPa (+{claimed} %)",
-                f"{num(r4['delta_vs_inf_kpa_mean'], 4)} kPa ({pct(mean)}), "
-                f"Wilcoxon p = {pvalue(p)}",
-                REPRODUCED if close else DIFFERS,
-                "epsilon is the joint guarantee; within max(95 % CI, 2 points)"
-                if close
-                else "epsilon is the joint guarantee; outside max(95 % CI, 2 points)",
+                f"{num(r4['delta_vs_inf_kpa_mean'], 4)} kPa; per seed {text}"
+                f"{_clip_text(r4)}; Wilcoxon p = {pvalue(r4.get('wilcoxon_vs_inf_p'))}",
+                verdict,
+                "epsilon is the joint guarantee; " + why,
             )
         )
-        free = _ok(mean) and (not _ok(p) or p >= ALPHA or abs(mean) < 1.0)
+        if direction == NO_DIFFERENCE:
+            verdict, why = NO_DIFFERENCE, f"the interval spans zero ({text})"
+        elif _ok(mean) and abs(mean) < 1.0:
+            verdict, why = REPRODUCED, "a measured change below 1 %"
+        else:
+            verdict, why = NOT_REPRODUCED, "a measured change of 1 % or more in closed-loop RMSE"
         out.append(
             Claim(
                 "privacy-free",
@@ -114,16 +138,22 @@ def _privacy(s: Summaries, paper: Paper) -> list[Claim]:
                 "Privacy is essentially free (excess risk < 0.15 % at epsilon = 4)",
                 "Section IV-D, eq. (7); contribution 2",
                 "< 0.15 % excess risk",
-                f"{pct(mean)} RMSE_VPD at joint epsilon 4",
-                REPRODUCED if free else NOT_REPRODUCED,
-                "no significant or < 1 % change"
-                if free
-                else "a significant change of 1 % or more in closed-loop RMSE",
+                f"{text} RMSE_VPD at joint epsilon 4{_clip_text(r4)}",
+                verdict,
+                why,
             )
         )
     if r2 is not None and "delta_vs_inf_pct_mean" in r2:
         mean = r2["delta_vs_inf_pct_mean"]
-        ok = _ok(mean) and mean < ref["eps2_max_delta_pct"]
+        direction, text = paired(r2, "delta_vs_inf_pct", 1, " %")
+        high = r2.get("delta_vs_inf_pct_high", math.nan)
+        bound = ref["eps2_max_delta_pct"]
+        if direction == NO_DIFFERENCE:
+            verdict, why = NO_DIFFERENCE, f"the interval spans zero ({text})"
+        elif _ok(high) and high < bound:
+            verdict, why = REPRODUCED, f"the interval lies below {bound:g} %"
+        else:
+            verdict, why = NOT_REPRODUCED, f"the interval reaches {bound:g} % or more"
         out.append(
             Claim(
                 "privacy-eps2",
@@ -131,9 +161,9 @@ def _privacy(s: Summaries, paper: Paper) -> list[Claim]:
                 "At epsilon = 2 the degradation stays below 8 %",
                 ref["cite"],
                 "< 8 %",
-                pct(mean),
-                REPRODUCED if ok else NOT_REPRODUCED,
-                "mean over seeds, joint epsilon",
+                f"{text}{_clip_text(r2)}",
+                verdict,
+                "joint epsilon, paired by seed; " + why,
             )
         )
     return out
@@ -224,44 +254,62 @@ def _communication(s: Summaries, paper: Paper) -> list[Claim]:
     return out
 
 
-def _byzantine(s: Summaries, paper: Paper) -> list[Claim]:
-    rows = s.get("byzantine", {}).get("facts", {}).get("rows", {})
-    if not rows:
-        return []
-    worst = max((r["fraction"] for r in rows.values()), default=0.0)
-    attacks = sorted({r["attack"] for r in rows.values() if r["attack"] != "none"})
-    wins, lines = 0, []
-    for attack in attacks:
+#: The methods HierFedCEA's trust weighting is judged against, and its own baseline.
+_BYZANTINE_AGAINST = ("fedavg", "hierfedcea-no-trust")
 
-        def change(method: str, a: str = attack) -> float:
-            row = next(
-                (
-                    r
-                    for r in rows.values()
-                    if r["method"] == method and r["attack"] == a and r["fraction"] == worst
-                ),
-                None,
-            )
-            return float(row["change_vs_clean_pct_mean"]) if row else math.nan
 
-        h, f, n = change("hierfedcea"), change("fedavg"), change("hierfedcea-no-trust")
-        better = _ok(h) and _ok(f) and h < f and (not _ok(n) or h < n)
-        wins += better
-        lines.append(f"{attack}: {pct(h)} vs FedAvg {pct(f)}, no-trust {pct(n)}")
-    verdict = REPRODUCED if wins == len(attacks) else (DIFFERS if wins else NOT_REPRODUCED)
-    return [
-        Claim(
-            "byzantine-trust",
-            "byzantine",
-            "Trust weighting makes HierFedCEA robust to Byzantine facilities",
-            paper["byzantine"]["cite"],
-            "asserted, not shown",
-            f"honest-facility RMSE change at {worst:.0%} attackers: " + "; ".join(lines),
-            verdict,
-            f"HierFedCEA degrades less than FedAvg and than itself without trust for "
-            f"{wins}/{len(attacks)} attacks",
-        )
+def _byzantine_claim(versus: list[dict[str, Any]], cluster: bool, paper: Paper) -> Claim | None:
+    worst: dict[tuple[str, str], float] = {}
+    for v in versus:
+        key = (str(v["attack"]), str(v["tiers"]))
+        worst[key] = max(worst.get(key, 0.0), float(v["fraction"]))
+    chosen = [
+        v
+        for v in versus
+        if v["method"] == "hierfedcea"
+        and v["against"] in _BYZANTINE_AGAINST
+        and (v["tiers"] == "cluster") == cluster
+        and float(v["fraction"]) == worst[(str(v["attack"]), str(v["tiers"]))]
     ]
+    if not chosen:
+        return None
+    verdicts, lines = [], []
+    for v in sorted(chosen, key=lambda v: (str(v["attack"]), str(v["tiers"]), str(v["against"]))):
+        direction, text = paired(v, "change_diff_pct", 1, " points")
+        verdicts.append(direction)
+        lines.append(
+            f"{v['attack']} ({v['tiers']}, {float(v['fraction']):.0%}) vs {v['against']}: {text}"
+        )
+    if all(d == LOWER for d in verdicts):
+        verdict, why = REPRODUCED, "HierFedCEA degrades less in every comparison"
+    elif any(d == HIGHER for d in verdicts):
+        verdict = NOT_REPRODUCED
+        why = f"HierFedCEA degrades more in {verdicts.count(HIGHER)}/{len(verdicts)} comparisons"
+    elif all(d == NO_DIFFERENCE for d in verdicts):
+        verdict, why = NO_DIFFERENCE, "every interval spans zero"
+    else:
+        verdict = DIFFERS
+        why = (
+            f"less degradation in {verdicts.count(LOWER)}/{len(verdicts)} comparisons, "
+            "no difference measured in the others"
+        )
+    where = "the cluster tier only" if cluster else "the shared tiers"
+    return Claim(
+        "byzantine-trust-cluster" if cluster else "byzantine-trust",
+        "byzantine",
+        f"Trust weighting makes HierFedCEA robust to Byzantine facilities (attacks on {where})",
+        paper["byzantine"]["cite"],
+        "asserted, not shown",
+        "difference of the honest facilities' RMSE change vs clean, per seed: " + "; ".join(lines),
+        verdict,
+        why,
+    )
+
+
+def _byzantine(s: Summaries, paper: Paper) -> list[Claim]:
+    versus = s.get("byzantine", {}).get("facts", {}).get("versus", [])
+    out = [_byzantine_claim(versus, cluster, paper) for cluster in (False, True)]
+    return [c for c in out if c is not None]
 
 
 def _ablations(s: Summaries, paper: Paper) -> list[Claim]:
@@ -270,9 +318,13 @@ def _ablations(s: Summaries, paper: Paper) -> list[Claim]:
     flat = methods.get("flat-tiers")
     if flat is None or full not in methods:
         return []
-    p = flat.get(f"wilcoxon_vs_{full}_p", math.nan)
-    d = flat.get(f"wilcoxon_vs_{full}_median_diff", math.nan)
-    verdict = REPRODUCED if _ok(p) and p < ALPHA and d > 0 else NOT_REPRODUCED
+    direction, text = paired(flat, "vs_full_kpa")
+    if direction == NO_DIFFERENCE:
+        verdict, why = NO_DIFFERENCE, f"the interval spans zero ({text})"
+    elif direction == HIGHER:
+        verdict, why = REPRODUCED, "flat tiers are worse"
+    else:
+        verdict, why = NOT_REPRODUCED, "flat tiers are better"
     return [
         Claim(
             "decomposition-helps",
@@ -281,10 +333,11 @@ def _ablations(s: Summaries, paper: Paper) -> list[Claim]:
             paper["ablations"]["cite"],
             "asserted, not shown",
             f"flat tiers {ci(flat['rmse_vpd_kpa_mean'], flat['rmse_vpd_kpa_ci95'])} vs "
-            f"{ci(methods[full]['rmse_vpd_kpa_mean'], methods[full]['rmse_vpd_kpa_ci95'])} kPa, "
-            f"Wilcoxon p = {pvalue(p)}",
+            f"{ci(methods[full]['rmse_vpd_kpa_mean'], methods[full]['rmse_vpd_kpa_ci95'])} kPa; "
+            f"paired difference {text}; Wilcoxon p = "
+            f"{pvalue(flat.get(f'wilcoxon_vs_{full}_p', math.nan))}",
             verdict,
-            "flat tiers significantly worse" if verdict == REPRODUCED else "flat tiers not worse",
+            why,
         )
     ]
 

@@ -1,278 +1,194 @@
-"""The report's sections: what was simulated, and one section per experiment."""
+"""The report's experiment sections, every table with the protocols side by side.
+
+Each writer takes ``per`` (protocol -> that experiment's summary, only the protocols that
+ran it), the paper's figures, the figures drawn (protocol -> file names), the image prefix
+and the claims (protocol -> claims); with one protocol the tables read as before.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from hierfedcea.experiments.report.claims import Claim
-from hierfedcea.experiments.report.format import ci, num, pct, pvalue, table
-from hierfedcea.progress import format_seconds
+from hierfedcea.experiments.report.format import (
+    ci,
+    num,
+    paired_interval,
+    pct,
+    pvalue,
+    side_by_side,
+)
+from hierfedcea.experiments.report.setup import protocol_label
 
-__all__ = ["SECTIONS", "methods_section", "setup_section", "verdict_rules"]
+__all__ = ["SECTIONS"]
 
-Summaries = dict[str, dict[str, Any]]
-
-
-def verdict_rules() -> str:
-    """How the verdicts are decided."""
-    return (
-        "**reproduced**: our measurement supports the claim (a comparison in the same "
-        "direction with two-sided Wilcoxon signed-rank p < 0.05 over per-facility values "
-        "paired by seed and facility, or a figure within the stated tolerance); "
-        "**not reproduced**: it contradicts the claim (opposite direction, no significant "
-        "difference where the paper reports one, a target not reached); **differs**: the "
-        "claim holds qualitatively but the magnitude is clearly different, or the figure is "
-        "an absolute value of the paper's own simulator."
-    )
+PerProtocol = dict[str, dict[str, Any]]
+Rows = list[tuple[list[str], list[str]]]
+Claims = Mapping[str, list[Claim]]
 
 
-def _day_span(start: int, days: float) -> str:
-    import datetime as dt
-
-    first = dt.date(2001, 1, 1) + dt.timedelta(days=int(start))
-    last = first + dt.timedelta(days=max(float(days) - 1.0, 0.0))
-    return f"{first:%d %b} to {last:%d %b}"
+def _first(per: PerProtocol) -> dict[str, Any]:
+    return next(iter(per.values()))
 
 
-def setup_section(s: Summaries) -> str:
-    """What was simulated and how long it took."""
-    setups = {k: v["setup"] for k, v in s.items() if k != "_run" and v.get("setup")}
-    if not setups:
-        return ""
-    first = setups.get("table2") or next(iter(setups.values()))
-    lines = [
-        "## What was simulated",
-        "",
-        f"* Fleet: {first['facilities']} facilities of {first['zones_per_facility']} climate zones "
-        f"each, simulated at a {first['sim_step_s']:g}-s step; "
-        f"heterogeneity `{first['heterogeneity']}` "
-        "unless the experiment varies it. Each facility trains on a "
-        f"{first['data_window_days']:g}-day window of its own data (time-ordered, last "
-        f"{first['val_fraction']:.0%} held out).",
-        f"* Training: T = {first['rounds_T']} rounds, E = {first['local_steps_E']} local steps, "
-        f"B = {first['batch_size_B']}, lr = {first['lr']:g}, proximal mu = {first['prox_mu']:g} "
-        "where the method has the term; record-level DP-SGD "
-        f"(`{first['privacy_mode']}`) calibrated before training to per-tier targets "
-        f"{first['privacy_targets']['global']:g} / {first['privacy_targets']['cluster']:g} "
-        f"(local tier noised at {first['privacy_targets']['local']:g}) at delta "
-        f"{first['privacy_delta']:g} for every federated method unless the experiment varies it.",
-        f"* Final evaluation: the deployed models in closed loop for {first['final_eval_days']:g} "
-        f"days from day {first['final_eval_start_day_of_year']} of the year "
-        f"({_day_span(first['final_eval_start_day_of_year'], first['final_eval_days'])} of a "
-        "simulated year, each facility's own climate zone), every zone, weather and disturbances "
-        "seeded per facility, identical for every method of a seed.",
-        f"* Per-round evaluation: each facility runs the model it received for "
-        f"{first['round_eval_hours']:g} h from midnight of day "
-        f"{first['round_eval_start_day_of_year']} (the same window, weather and noise every "
-        "round; the first hour or quarter of the run is warm-up and not scored; facilities "
-        "switch their lights on at 0, 6, 12 or 18 h, so the window holds day-time control for "
-        "some and night-time control for others); this gives the convergence curves, rounds "
-        "to the threshold and the cold-start curves.",
-    ]
-    differing = {
-        k: v
-        for k, v in setups.items()
-        if (v["final_eval_days"], v["rounds_T"], v["facilities"])
-        != (first["final_eval_days"], first["rounds_T"], first["facilities"])
-    }
-    for name, v in differing.items():
-        lines.append(
-            f"* `{name}` differs: {v['facilities']} facilities, T = {v['rounds_T']}, final "
-            f"evaluation {v['final_eval_days']:g} days."
-        )
-    run = s.get("_run", {})
-    runs = run.get("runs", {})
-    if runs:
-        lines += [
-            "",
-            "Wall time on this 2-core machine (Flower simulation engine, 2 Ray workers):",
-            "",
-            table(
-                ["run", "kind", "jobs", "facilities", "wall time"],
-                [
-                    [
-                        name,
-                        r.get("kind", ""),
-                        str(r.get("jobs", "")),
-                        str(r.get("num_facilities", "-")),
-                        format_seconds(float(r.get("wall_seconds", 0.0))),
-                    ]
-                    for name, r in runs.items()
-                ],
-            ),
-            "",
-            f"Total: {format_seconds(float(run.get('total_run_seconds', 0.0)))} for "
-            f"{run.get('jobs', '?')} jobs.",
-        ]
-        per_experiment = run.get("experiment_seconds", {})
-        if per_experiment:
-            lines += [
-                "",
-                "Per experiment (busy time of the runs that made the results in use; shared "
-                "jobs count for each experiment that uses them): "
-                + "; ".join(
-                    f"{name} {format_seconds(float(sec))}" for name, sec in per_experiment.items()
-                )
-                + ".",
-            ]
-    lines += _state_audit_lines(run.get("state_audit"))
-    return "\n".join(lines)
+def _figs(figures: Mapping[str, list[str]], prefix: str) -> str:
+    parts = []
+    for protocol, files in figures.items():
+        if not files:
+            continue
+        where = f"{prefix}/{protocol}" if protocol else prefix
+        if protocol and len(figures) > 1:
+            parts.append(f"*Protocol {protocol_label(protocol)}:*")
+        parts += [f"![{f}]({where}/{f})" for f in files]
+    return "\n\n".join(parts)
 
 
-def _state_audit_lines(audit: dict[str, Any] | None) -> list[str]:
-    """The lost-state-update audit (hierfedcea.experiments.integrity) as a paragraph + table."""
-    if not audit:
-        return []
-    total = audit.get("total", {})
-    lines = [
-        "",
-        "State integrity (`hierfedcea.experiments.integrity`): a facility's reply repeats its "
-        "cumulative local-step count when the previous round's update of its `context.state` "
-        "(local tier, privacy ledger) was lost; Flower's simulation engine loses one when two "
-        "messages of one facility are in flight at once (runs made before `engine.window` "
-        "defaulted to 1). "
-        f"Lost: {total.get('lost', 0)} of {total.get('facility_rounds', 0)} facility-rounds "
-        f"in {total.get('jobs_affected', 0)} of {total.get('jobs', 0)} federated jobs; at "
-        f"most {total.get('max_lost_per_facility', 0)} per facility, which is how many rounds "
-        "that facility's reported epsilon leaves out.",
-    ]
-    if total.get("lost", 0):
-        rows = [
-            [
-                name,
-                str(a["jobs"]),
-                str(a["facility_rounds"]),
-                str(a["lost"]),
-                f"{100.0 * a['lost'] / max(1, a['facility_rounds']):.2f}",
-                str(a["max_lost_per_facility"]),
-            ]
-            for name, a in audit.get("runs", {}).items()
-        ]
-        lines += [
-            "",
-            table(
-                ["run", "jobs", "facility-rounds", "lost", "lost %", "max per facility"],
-                rows,
-            ),
-        ]
-    return lines
+def _missing(per: PerProtocol) -> str:
+    lines = []
+    for protocol, summary in per.items():
+        missing = summary.get("missing") or []
+        if missing:
+            where = f" ({protocol_label(protocol)})" if protocol else ""
+            lines.append(f"**Missing jobs{where}** (not in the tables): " + "; ".join(missing[:20]))
+    return "\n\n".join(lines)
 
 
 def _section(
-    title: str, blocks: list[str], figs: list[str], prefix: str, summary: dict[str, Any]
+    title: str, blocks: list[str], figures: Mapping[str, list[str]], prefix: str, per: PerProtocol
 ) -> str:
     """``## title``, the blocks (paragraphs, tables), the figures, the missing jobs."""
-    parts = [f"## {title}", *blocks, _figs(figs, prefix)]
-    return "\n\n".join(p for p in parts if p) + _missing(summary)
+    parts = [f"## {title}", *blocks, _figs(figures, prefix), _missing(per)]
+    return "\n\n".join(p for p in parts if p)
 
 
-#: What each baseline is and where it comes from (the paper's section VII-B list).
-_METHOD_NOTES: dict[str, tuple[str, str]] = {
-    "local": ("nothing shared; each facility trains its own model", "Local-Only"),
-    "centralized": ("raw data pooled; one model (see Table II)", "upper bound"),
-    "current-tl": ("raw data pooled; pre-train on the others, fine-tune", "deployed system"),
-    "fedavg": ("all 36 parameters averaged (Flower FedAvg)", "McMahan et al. 2017"),
-    "fedprox": ("FedAvg + proximal term mu = 0.01 (Flower FedProx)", "Li et al. 2020"),
-    "scaffold": ("FedAvg + control variates c, c_k (option II)", "Karimireddy et al. 2020"),
-    "perfedavg": ("first-order MAML steps; deploys after one local step", "Fallah et al. 2020"),
-    "fedper": ("output layer personal, the rest averaged", "Arivazhagan et al. 2019"),
-    "hierfedcea": ("tier 1 trust-weighted, tier 2 per crop cluster, tier 3 local", "the paper"),
-    "krum": ("one update chosen by Krum (Flower Krum)", "Blanchard et al. 2017"),
-    "fedmedian": ("coordinate-wise median (Flower FedMedian)", "Yin et al. 2018"),
-    "fedtrimmedavg": ("coordinate-wise trimmed mean, beta 0.2 (Flower)", "Yin et al. 2018"),
-}
+def _tables(per: PerProtocol, name: str) -> dict[str, list[dict[str, Any]]]:
+    return {p: s.get("tables", {}).get(name, []) for p, s in per.items()}
 
 
-def methods_section() -> str:
-    """The methods compared: what each shares and its source."""
-    from hierfedcea.methods import METHODS
-
-    rows = []
-    for name, (what, source) in _METHOD_NOTES.items():
-        spec = METHODS.get(name)
-        local = spec.client if spec is not None else "pooled (no Flower)"
-        prox = "yes" if spec is not None and spec.prox else "no"
-        rows.append([name, what, local, prox, source])
-    return "\n\n".join(
-        [
-            "## Methods",
-            "Every method trains the same 7-3-3 PID MLP from the same round-0 model with the "
-            "same local trainer (E SGD steps of batch B, lr, Poisson batches, MSE on scaled "
-            "gains) and is evaluated by the same closed-loop simulation; the federated ones "
-            "run through Flower's simulation engine, many jobs multiplexed in one `flwr run`.",
-            table(["method", "what is shared", "facility algorithm", "proximal", "source"], rows),
-        ]
-    )
+def _verdict(d: Mapping[str, Any], prefix: str) -> str:
+    return str(d.get(f"{prefix}_verdict", "-"))
 
 
-def _figs(figures: list[str], prefix: str) -> str:
-    return "\n\n".join(f"![{f}]({prefix}/{f})" for f in figures)
-
-
-def _claims_of(claims: list[Claim], experiment: str) -> list[Claim]:
-    return [c for c in claims if c.experiment == experiment]
-
-
-def _missing(summary: dict[str, Any]) -> str:
-    missing = summary.get("missing") or []
-    if not missing:
-        return ""
-    return "\n\n**Missing jobs** (not in the tables): " + "; ".join(missing[:20])
-
-
+# ---------------------------------------------------------------------------- Table II
 def _table2(
-    s: Summaries, paper: dict[str, Any], figs: list[str], prefix: str, claims: list[Claim]
+    per: PerProtocol,
+    paper: dict[str, Any],
+    figs: Mapping[str, list[str]],
+    prefix: str,
+    claims: Claims,
 ) -> str:
-    t2 = s["table2"]
     ref = paper["table2"]["methods"]
-    verdicts = {c.key[len("rmse-") :]: c.verdict for c in claims if c.key.startswith("rmse-")}
-    against = t2["facts"].get("wilcoxon_against", "current-tl")
-    rows = []
-    for r in t2["tables"].get("main", []):
-        p = ref.get(r["method"], {})
-        rows.append(
-            [
-                r["method"],
-                f"{p.get('rmse', '-')}",
-                ci(r["rmse_vpd_kpa_mean"], r["rmse_vpd_kpa_ci95"]),
-                verdicts.get(r["method"], "-"),
-                ci(r["std_vpd_kpa_mean"], r["std_vpd_kpa_ci95"]),
-                ci(r["overshoot_pct_mean"], r["overshoot_pct_ci95"], 1),
-                num(r["energy_kwh_m2_day_mean"], 2),
-                "-" if p.get("energy_reduction_pct") is None else f"{p['energy_reduction_pct']}",
-                ci(r["energy_reduction_pct_mean"], r["energy_reduction_pct_ci95"], 1),
-                "-" if p.get("rounds") is None else str(p["rounds"]),
-                str(r.get("rounds_label", "-")),
-                ci(r.get("rounds_to_90pct_gain_mean"), r.get("rounds_to_90pct_gain_ci95"), 0),
-                ci(r["worst_rmse_vpd_kpa_mean"], r["worst_rmse_vpd_kpa_ci95"]),
-                ci(r.get("median_rmse_vpd_kpa_mean"), r.get("median_rmse_vpd_kpa_ci95")),
-                pvalue(r.get(f"wilcoxon_vs_{against}_p")),
-                num(r["epsilon_joint_rdp_mean"], 1),
-            ]
-        )
-    header = [
-        "method",
-        "RMSE paper",
-        "RMSE ours",
-        "RMSE verdict",
-        "std VPD",
-        "overshoot %",
-        "energy kWh/m²/d",
-        "energy red. paper %",
-        "energy red. ours %",
-        "rounds paper",
-        "rounds ours",
-        "rounds to 90 % gain",
-        "worst facility RMSE",
-        "median facility RMSE",
-        f"Wilcoxon p vs {against}",
-        "joint eps (RDP)",
-    ]
-    facts = t2["facts"]
-    setup = t2["setup"]
+    main = _tables(per, "main")
+    first = _first(per)
+    facts = {p: s.get("facts", {}) for p, s in per.items()}
+    against = first["facts"].get("wilcoxon_against", "current-tl")
+    verdicts = {
+        p: {c.key[len("rmse-") :]: c.verdict for c in cs if c.key.startswith("rmse-")}
+        for p, cs in claims.items()
+    }
+    quality: dict[str, Rows] = {}
+    energy: dict[str, Rows] = {}
+    convergence: dict[str, Rows] = {}
+    stability: dict[str, Rows] = {}
+    for p, rows in main.items():
+        vs = facts[p].get("hierfedcea_vs", {})
+        quality[p], energy[p], convergence[p], stability[p] = [], [], [], []
+        for r in rows:
+            m = r["method"]
+            pm = ref.get(m, {})
+            quality[p].append(
+                (
+                    [m, f"{pm.get('rmse', '-')}"],
+                    [
+                        ci(r["rmse_vpd_kpa_mean"], r["rmse_vpd_kpa_ci95"]),
+                        verdicts.get(p, {}).get(m, "-"),
+                        ci(r.get("median_rmse_vpd_kpa_mean"), r.get("median_rmse_vpd_kpa_ci95")),
+                        ci(r["worst_rmse_vpd_kpa_mean"], r["worst_rmse_vpd_kpa_ci95"]),
+                    ],
+                )
+            )
+            energy[p].append(
+                (
+                    [
+                        m,
+                        "-"
+                        if pm.get("energy_reduction_pct") is None
+                        else f"{pm['energy_reduction_pct']}",
+                    ],
+                    [
+                        ci(r["std_vpd_kpa_mean"], r["std_vpd_kpa_ci95"]),
+                        ci(r["overshoot_pct_mean"], r["overshoot_pct_ci95"], 1),
+                        num(r["energy_kwh_m2_day_mean"], 2),
+                        ci(r["energy_reduction_pct_mean"], r["energy_reduction_pct_ci95"], 1),
+                        num(r["epsilon_joint_rdp_mean"], 1),
+                    ],
+                )
+            )
+            convergence[p].append(
+                (
+                    [m, "-" if pm.get("rounds") is None else str(pm["rounds"])],
+                    [
+                        ci(r.get("round0_rmse_vpd_kpa_mean"), r.get("round0_rmse_vpd_kpa_ci95")),
+                        str(r.get("rounds_label", "-")),
+                        str(r.get("rounds_to_relative_label", "-")),
+                        ci(
+                            r.get("rounds_to_90pct_gain_mean"),
+                            r.get("rounds_to_90pct_gain_ci95"),
+                            0,
+                        ),
+                    ],
+                )
+            )
+            versus = vs.get(m, {})
+            stability[p].append(
+                (
+                    [m],
+                    [
+                        num(r.get("mean_rank"), 1),
+                        paired_interval(versus, "diff") if m != "hierfedcea" else "-",
+                        _verdict(versus, "diff") if m != "hierfedcea" else "-",
+                        pvalue(versus.get("wilcoxon_p")),
+                        paired_interval(r, f"vs_{against}"),
+                        pvalue(r.get(f"wilcoxon_vs_{against}_p")),
+                    ],
+                )
+            )
+    clip: dict[str, Rows] = {
+        p: [
+            (
+                [r["method"]],
+                [
+                    ci(r["rmse_vpd_kpa_mean"], r["rmse_vpd_kpa_ci95"]),
+                    paired_interval(r, "dp_minus_clip_kpa"),
+                    pct(r.get("dp_vs_clip_pct_mean")),
+                    _verdict(r, "dp_minus_clip_kpa"),
+                ],
+            )
+            for r in rows
+        ]
+        for p, rows in _tables(per, "clip").items()
+        if rows
+    }
+    setup = first["setup"]
     k, t, e = setup["facilities"], setup["rounds_T"], setup["local_steps_E"]
-    pooled_note = (
+    ff = first["facts"]
+    relative = ff.get("relative_threshold", 0.9)
+    kendall = "; ".join(
+        f"{protocol_label(p)}: all methods W = {num(f.get('kendall_w', {}).get('w'), 2)} "
+        f"(chi-square p = {pvalue(f.get('kendall_w', {}).get('pvalue'))}, "
+        f"{f.get('kendall_w', {}).get('seeds', 0)} seeds), the six federated W = "
+        f"{num(f.get('kendall_w_federated', {}).get('w'), 2)} "
+        f"(p = {pvalue(f.get('kendall_w_federated', {}).get('pvalue'))})"
+        for p, f in facts.items()
+    )
+    blocks = [
+        f"Means over seeds with 95 % Student-t intervals (T = {t} rounds; RMSE, std and "
+        "overshoot of VPD in kPa / kPa / %, means over the fleet's facilities of the final "
+        "evaluation; the median and worst facility of each seed's fleet, averaged over "
+        "seeds). Energy reduction is against Local-Only on the same seed (same fleet and "
+        "weather). The joint epsilon is what each facility spent (Local-Only, Centralized "
+        "and Current-TL: no DP).",
         f"Centralized trains one model on the pooled training data of all {k} facilities for "
         f"K T E = {k * t * e} SGD steps of batch {setup['batch_size_B']} (lr {setup['lr']:g}, "
         "Poisson batches, MSE: the federated methods' own trainer), as many minibatches as the "
@@ -281,131 +197,207 @@ def _table2(
         "data buys one shared model, not on personalisation (it has none). Current-TL "
         f"pre-trains, for each facility, on the other {k - 1} facilities' pooled data for "
         f"{(k - 1) * t * e} steps and fine-tunes every parameter on its own data for {t * e} "
-        "steps (what Local-Only trains in all). Both pool raw data: no DP."
-    )
-    blocks = [
-        f"Means over seeds with 95 % Student-t intervals (`{t2['setup']['rounds_T']}` rounds; "
-        "RMSE, std and overshoot of VPD in kPa / kPa / %, means over the fleet's facilities of "
-        "the final evaluation). Energy reduction is against Local-Only on the same seed (same "
-        "fleet and weather). *Rounds* = first model round whose per-round fleet-mean RMSE is "
-        f"below {facts.get('threshold_kpa', 0.1):g} kPa (median over seeds; '> T' if no model "
-        "got there); *rounds to 90 % gain* = first model round that made 90 % of the run's "
-        "best improvement over the round-0 model (mean over seeds). The Wilcoxon test pairs "
-        "each facility's final RMSE under the method and "
-        f"under {against} on the same seed ({len(t2['tables']['main'][0].get('seeds', []))} "
-        "seeds x all facilities). The last column is the joint epsilon each facility spent "
-        "(Local-Only, Centralized and Current-TL: no DP).",
-        pooled_note,
-        table(header, rows),
+        "steps (what Local-Only trains in all). Both pool raw data: no DP.",
+        side_by_side(
+            ["method", "RMSE paper"],
+            ["RMSE ours", "verdict", "median facility", "worst facility"],
+            quality,
+        ),
+        side_by_side(
+            ["method", "energy red. paper %"],
+            ["std VPD", "overshoot %", "energy kWh/m²/d", "energy red. %", "joint eps"],
+            energy,
+        ),
+        "**Convergence** on the per-round closed-loop evaluation window (the validation days "
+        "each facility evaluates the model it received on): the fleet-mean RMSE of the "
+        f"round-0 model; rounds to the paper's {ff.get('threshold_kpa', 0.1):g} kPa (median "
+        f"over seeds, '> T' if never); rounds to {relative:g} x the run's own round-0 RMSE "
+        "(a threshold relative to where the run started); rounds to 90 % of the run's best "
+        "improvement over the round-0 model (mean over seeds).",
+        side_by_side(
+            ["method", "rounds paper"],
+            [
+                "round-0 RMSE",
+                f"rounds to {ff.get('threshold_kpa', 0.1):g} kPa",
+                f"rounds to {relative:g} x round 0",
+                "rounds to 90 % gain",
+            ],
+            convergence,
+        ),
+        "**Seed stability.** Kendall's W of the methods' ranking by fleet-mean RMSE over the "
+        f"seeds (1: every seed ranks alike, 0: no agreement): {kendall}. Per method: its mean "
+        "rank (1 = lowest RMSE); HierFedCEA minus the method, the paired difference of "
+        "fleet-mean RMSE by seed (kPa, 95 % t interval) and its verdict; the Wilcoxon p of "
+        f"per-facility RMSE paired by (seed, facility); the same against {against}.",
+        side_by_side(
+            ["method"],
+            [
+                "mean rank",
+                "HierFedCEA - method",
+                "verdict",
+                "Wilcoxon p",
+                f"method - {against}",
+                f"Wilcoxon p vs {against}",
+            ],
+            stability,
+        ),
     ]
-    return _section("Table II: federation benefit", blocks, figs, prefix, t2)
+    if clip:
+        blocks += [
+            "**Clip-only controls**: each method trained with the same per-example clipping "
+            "and sampling and no noise. DP - clip is the paired cost of the noise alone (kPa, "
+            "by seed); Local-Only and the pooled baselines add no noise in their main row, so "
+            "their difference is what clipping itself does to them.",
+            side_by_side(
+                ["method"], ["RMSE clip-only", "DP - clip", "DP vs clip", "verdict"], clip
+            ),
+        ]
+    return _section("Table II: federation benefit", blocks, figs, prefix, per)
 
 
+# ---------------------------------------------------------------------------- sweeps
 def _heterogeneity(
-    s: Summaries, paper: dict[str, Any], figs: list[str], prefix: str, claims: list[Claim]
+    per: PerProtocol,
+    paper: dict[str, Any],
+    figs: Mapping[str, list[str]],
+    prefix: str,
+    claims: Claims,
 ) -> str:
-    h = s["heterogeneity"]
     ref = paper["heterogeneity"]
-    levels = h["facts"].get("levels", [])
-    by = {(r["method"], r["heterogeneity"]): r for r in h["tables"].get("main", [])}
-    methods = list(dict.fromkeys(r["method"] for r in h["tables"].get("main", [])))
-    rows = []
-    for m in methods:
-        figure = ref["rmse_from_figure"].get(m, [None] * len(levels))
-        rows.append(
-            [m]
-            + [
-                f"{ci(by[(m, lv)]['rmse_vpd_kpa_mean'], by[(m, lv)]['rmse_vpd_kpa_ci95'])} "
-                f"({figure[i] if i < len(figure) and figure[i] is not None else '-'})"
-                if (m, lv) in by
-                else "-"
-                for i, lv in enumerate(levels)
-            ]
-            + [
-                ci(
-                    h["facts"]["degradation"][m]["degradation_pct_mean"],
-                    h["facts"]["degradation"][m]["degradation_pct_ci95"],
-                    1,
+    levels = ref["levels"]
+    rmse: dict[str, Rows] = {}
+    for p, rows in _tables(per, "main").items():
+        rmse[p] = []
+        for r in rows:
+            m, level = r["method"], r["heterogeneity"]
+            figure = ref["rmse_from_figure"].get(m, [])
+            i = levels.index(level) if level in levels else -1
+            paper_value = figure[i] if 0 <= i < len(figure) else None
+            rmse[p].append(
+                (
+                    [m, level, "-" if paper_value is None else f"{paper_value}"],
+                    [ci(r["rmse_vpd_kpa_mean"], r["rmse_vpd_kpa_ci95"])],
                 )
-                + f" ({ref['degradation_pct_text'].get(m, '-')})"
-            ]
-        )
+            )
+    degradation: dict[str, Rows] = {
+        p: [
+            (
+                [m, f"{ref['degradation_pct_text'].get(m, '-')}"],
+                [
+                    ci(d["degradation_pct_mean"], d["degradation_pct_ci95"], 1),
+                    paired_interval(d, "hierfedcea_minus", 1) if m != "hierfedcea" else "-",
+                    _verdict(d, "hierfedcea_minus") if m != "hierfedcea" else "-",
+                ],
+            )
+            for m, d in s.get("facts", {}).get("degradation", {}).items()
+        ]
+        for p, s in per.items()
+    }
     blocks = [
-        "Final fleet-mean RMSE of VPD (kPa), ours with 95 % CI and, in brackets, the paper's "
-        "Fig. 2 point. Each level is its own fleet (IID: one crop, one climate zone, one "
-        "equipment profile; Full: all 6 crops, 8 zones, 5 profiles). Degradation = RMSE(Full) / "
-        "RMSE(IID) - 1 per seed (paper's text figure in brackets).",
+        "Final fleet-mean RMSE of VPD (kPa) with 95 % CI, beside the paper's Fig. 2 point. "
+        "Each level is its own fleet (IID: one crop, one climate zone, one equipment profile; "
+        "Full: all 6 crops, 8 zones, 5 profiles).",
+        side_by_side(["method", "level", "paper Fig. 2"], ["RMSE ours"], rmse),
+        "Degradation = RMSE(Full) / RMSE(IID) - 1 per seed, in % (the paper's text figure "
+        "beside it); HierFedCEA's degradation minus the method's, paired by seed (points, "
+        "95 % t interval).",
         f"Note on the paper: {ref['inconsistency']}",
-        table(["method", *levels, "IID -> Full %"], rows),
+        side_by_side(
+            ["method", "paper %"], ["IID -> Full %", "HierFedCEA - method", "verdict"], degradation
+        ),
     ]
-    return _section("Heterogeneity sweep (Fig. 2)", blocks, figs, prefix, h)
+    return _section("Heterogeneity sweep (Fig. 2)", blocks, figs, prefix, per)
+
+
+def _eps_label(r: Mapping[str, Any]) -> str:
+    if r.get("clip_only"):
+        return "clip-only (no noise)"
+    eps = r.get("target_epsilon_joint")
+    return "inf (no DP)" if r.get("no_dp") or eps is None else f"{eps:g}"
 
 
 def _privacy(
-    s: Summaries, paper: dict[str, Any], figs: list[str], prefix: str, claims: list[Claim]
+    per: PerProtocol,
+    paper: dict[str, Any],
+    figs: Mapping[str, list[str]],
+    prefix: str,
+    claims: Claims,
 ) -> str:
-    p = s["privacy"]
-    rows = []
-    for r in p["tables"].get("main", []):
-        eps = r["target_epsilon_joint"]
-        rows.append(
-            [
-                "inf (no DP)" if r.get("no_dp") or eps is None else f"{eps:g}",
-                num(r.get("epsilon_joint_rdp_mean"), 2),
-                num(r.get("epsilon_joint_pld_mean"), 2),
-                ci(r["rmse_vpd_kpa_mean"], r["rmse_vpd_kpa_ci95"]),
-                ci(r.get("delta_vs_inf_kpa_mean"), r.get("delta_vs_inf_kpa_ci95"), 4),
-                pct(r.get("delta_vs_inf_pct_mean")),
-                pvalue(r.get("wilcoxon_vs_inf_p")),
-            ]
-        )
+    rows: dict[str, Rows] = {
+        p: [
+            (
+                [r["method"], _eps_label(r)],
+                [
+                    num(r.get("epsilon_joint_rdp_mean"), 2),
+                    ci(r["rmse_vpd_kpa_mean"], r["rmse_vpd_kpa_ci95"]),
+                    paired_interval(r, "delta_vs_inf_pct", 1)
+                    + f" ({_verdict(r, 'delta_vs_inf_pct')})",
+                    paired_interval(r, "delta_vs_clip_pct", 1)
+                    + f" ({_verdict(r, 'delta_vs_clip_pct')})"
+                    if "delta_vs_clip_pct_mean" in r
+                    else "-",
+                ],
+            )
+            for r in rs
+        ]
+        for p, rs in _tables(per, "main").items()
+    }
+    source = "results/<protocol>/privacy.json" if any(per) else "results/privacy.json"
     blocks = [
         "Which epsilon: the **joint** record-level guarantee of everything a facility releases "
         "over the run (both shared tiers and the noised local tier, one subsampled Gaussian "
         "per step), at delta 1e-5, calibrated before training with dp-accounting and split "
         "equally over the tiers' inverse noise variance. Per-tier budgets are not separate "
         "guarantees (docs/privacy.md). 'Spent' is what the facilities' ledgers account at the "
-        "end (mean over facilities). The utility cost is paired by seed; the Wilcoxon test "
-        "pairs per-facility RMSE with the no-DP run.",
-        table(
-            [
-                "target eps",
-                "spent eps (RDP)",
-                "spent eps (PLD)",
-                "RMSE kPa",
-                "vs inf kPa",
-                "vs inf %",
-                "Wilcoxon p",
-            ],
+        "end (mean over facilities). Changes are paired by seed (%, 95 % t interval, verdict): "
+        "against no DP (the total cost of privacy) and against the clip-only control (the "
+        "same clipping and sampling without noise: the cost of the noise itself).",
+        side_by_side(
+            ["method", "target eps"],
+            ["spent eps (RDP)", "RMSE kPa", "vs no DP %", "vs clip-only %"],
             rows,
         ),
         f"The paper: +{paper['privacy']['eps4_delta_kpa']} kPa "
         f"(+{paper['privacy']['eps4_delta_pct']} %) at epsilon 4, "
         f"< {paper['privacy']['eps2_max_delta_pct']:g} % at epsilon 2. "
         f"{paper['privacy']['which_epsilon']} This table is also the utility column of the "
-        "privacy report (`python -m hierfedcea.privacy.report --utility "
-        "results/privacy.json`).",
+        f"privacy report (`python -m hierfedcea.privacy.report --utility {source}`).",
     ]
-    return _section("Privacy-utility sweep", blocks, figs, prefix, p)
+    return _section("Privacy-utility sweep", blocks, figs, prefix, per)
 
 
 def _coldstart(
-    s: Summaries, paper: dict[str, Any], figs: list[str], prefix: str, claims: list[Claim]
+    per: PerProtocol,
+    paper: dict[str, Any],
+    figs: Mapping[str, list[str]],
+    prefix: str,
+    claims: Claims,
 ) -> str:
-    c = s["coldstart"]
-    setup = c["setup"]
+    setup = _first(per)["setup"]
     ref = paper["coldstart"]["days"]
-    rows = [
-        [
-            r["method"],
-            f"{ref.get(r['method'], '-')}{'+' if r['method'] == 'local' else ''}",
-            r["days_label"],
-            ", ".join("-" if d is None else f"{d:g}" for d in r["days_to_fraction"]),
-            ci(r.get("day0_relative_performance_mean"), r.get("day0_relative_performance_ci95"), 2),
-            "; ".join(r.get("newcomers", [])),
+    rows: dict[str, Rows] = {
+        p: [
+            (
+                [
+                    r["method"],
+                    f"{ref.get(r['method'], '-')}{'+' if r['method'] == 'local' else ''}",
+                ],
+                [
+                    r["days_label"],
+                    ", ".join("-" if d is None else f"{d:g}" for d in r["days_to_fraction"]),
+                    ci(
+                        r.get("day0_relative_performance_mean"),
+                        r.get("day0_relative_performance_ci95"),
+                        2,
+                    ),
+                ],
+            )
+            for r in rs
         ]
-        for r in c["tables"].get("main", [])
-    ]
+        for p, rs in _tables(per, "main").items()
+    }
+    first_rows = next(iter(_tables(per, "main").values()))
+    newcomers = "; ".join(first_rows[0].get("newcomers", [])) if first_rows else "-"
     blocks = [
         f"Facility index {setup['newcomer_index']} of each seed's fleet joins at round "
         f"{setup['join_round']}; one round is one day ({setup['days_per_round']:g} day of new "
@@ -415,38 +407,43 @@ def _coldstart(
         "facility is). **Fleet-average performance** = mean performance of the other "
         "facilities under the same method in the same round. **Days to 85 %** = first day the "
         "newcomer's performance is at least 0.85 x the fleet average.",
-        table(
-            [
-                "method",
-                "paper days",
-                "ours (median)",
-                "per seed",
-                "day-0 relative perf.",
-                "newcomer (crop)",
-            ],
+        side_by_side(
+            ["method", "paper days"],
+            ["ours (median)", "per seed", "day-0 relative perf."],
             rows,
         ),
+        f"Newcomers (seed order): {newcomers}.",
     ]
-    return _section("Cold start", blocks, figs, prefix, c)
+    return _section("Cold start", blocks, figs, prefix, per)
 
 
 def _communication(
-    s: Summaries, paper: dict[str, Any], figs: list[str], prefix: str, claims: list[Claim]
+    per: PerProtocol,
+    paper: dict[str, Any],
+    figs: Mapping[str, list[str]],
+    prefix: str,
+    claims: Claims,
 ) -> str:
-    c = s["communication"]
-    f = c["facts"]
-    rows = [
-        [
-            r["method"],
-            str(r["payload_values"]),
-            f"{r['payload_bytes_up']} / {r['payload_bytes_down']}",
-            f"{num(r['flower_bytes_up_mean'], 0)} / {num(r['flower_bytes_down_mean'], 0)}",
-            f"{num(r['flower_bytes_up_min'], 0)}-{num(r['flower_bytes_up_max'], 0)}",
-            f"{r['payload_total_bytes'] / 1e3:.0f} KB",
-            f"{r['flower_total_bytes'] / 1e6:.2f} MB",
+    f = _first(per)["facts"]
+    rows: dict[str, Rows] = {
+        p: [
+            (
+                [
+                    r["method"],
+                    str(r["payload_values"]),
+                    f"{r['payload_bytes_up']} / {r['payload_bytes_down']}",
+                    f"{r['payload_total_bytes'] / 1e3:.0f} KB",
+                ],
+                [
+                    f"{num(r['flower_bytes_up_mean'], 0)} / {num(r['flower_bytes_down_mean'], 0)}",
+                    f"{num(r['flower_bytes_up_min'], 0)}-{num(r['flower_bytes_up_max'], 0)}",
+                    f"{r['flower_total_bytes'] / 1e6:.2f} MB",
+                ],
+            )
+            for r in rs
         ]
-        for r in c["tables"].get("main", [])
-    ]
+        for p, rs in _tables(per, "main").items()
+    }
     blocks = [
         "Per facility per round. Payload = float32 values of the shared tiers x 4 B (SCAFFOLD "
         "also moves its control variates). Flower bytes = serialized size of each message's "
@@ -454,93 +451,161 @@ def _communication(
         "in the runs. Totals for "
         f"K = {f['facilities']}, T = {f['rounds']}, up + down; the paper: 35 values, 140 B + "
         f"140 B, {f['paper_total_bytes'] / 1e3:.0f} KB.",
-        table(
-            [
-                "method",
-                "values",
-                "payload B up/down",
-                "Flower B up/down (mean)",
-                "Flower B up (min-max)",
-                "payload total",
-                "Flower total",
-            ],
+        side_by_side(
+            ["method", "values", "payload B up/down", "payload total"],
+            ["Flower B up/down (mean)", "Flower B up (min-max)", "Flower total"],
             rows,
         ),
     ]
-    return _section("Communication", blocks, figs, prefix, c)
+    return _section("Communication", blocks, figs, prefix, per)
 
 
+# ---------------------------------------------------------------------------- robustness
 def _byzantine(
-    s: Summaries, paper: dict[str, Any], figs: list[str], prefix: str, claims: list[Claim]
+    per: PerProtocol,
+    paper: dict[str, Any],
+    figs: Mapping[str, list[str]],
+    prefix: str,
+    claims: Claims,
 ) -> str:
-    b = s["byzantine"]
-    rows = []
-    for r in b["tables"].get("main", []):
-        rows.append(
-            [
-                r["method"],
-                r["attack"],
-                f"{r['fraction']:.0%} ({r['attackers']})",
-                ci(r["honest_rmse_vpd_kpa_mean"], r["honest_rmse_vpd_kpa_ci95"]),
-                pct(r.get("change_vs_clean_pct_mean")),
-                num(r.get("trust_attackers"), 2) + " / " + num(r.get("trust_honest"), 2)
-                if "trust_attackers" in r
-                else "-",
-            ]
-        )
+    rows: dict[str, Rows] = {
+        p: [
+            (
+                [
+                    r["method"],
+                    r["attack"],
+                    r.get("tiers", "shared"),
+                    f"{r['fraction']:.0%} ({r['attackers']})",
+                ],
+                [
+                    ci(r["honest_rmse_vpd_kpa_mean"], r["honest_rmse_vpd_kpa_ci95"]),
+                    paired_interval(r, "change_vs_clean_pct", 1) if r["attack"] != "none" else "-",
+                    num(r.get("trust_attackers"), 2) + " / " + num(r.get("trust_honest"), 2)
+                    if "trust_attackers" in r
+                    else "-",
+                ],
+            )
+            for r in rs
+        ]
+        for p, rs in _tables(per, "main").items()
+    }
+    worst: dict[tuple[str, str], float] = {}
+    for rs in _tables(per, "versus").values():
+        for v in rs:
+            key = (v["attack"], v["tiers"])
+            worst[key] = max(worst.get(key, 0.0), float(v["fraction"]))
+    versus: dict[str, Rows] = {
+        p: [
+            (
+                [v["attack"], v["tiers"], f"{v['fraction']:.0%}", v["method"], v["against"]],
+                [paired_interval(v, "change_diff_pct", 1), _verdict(v, "change_diff_pct")],
+            )
+            for v in rs
+            if float(v["fraction"]) == worst[(v["attack"], v["tiers"])]
+        ]
+        for p, rs in _tables(per, "versus").items()
+    }
     blocks = [
-        "Attackers (drawn from the seed) corrupt their shared-tier update before sending: "
-        "sign-flip (-update), scale (x factor) or Gaussian noise. RMSE over the honest "
-        "facilities' final evaluation; change vs the same method without attack on the same "
-        "seed. The last column is HierFedCEA's mean trust score of attackers / honest "
-        "facilities over the rounds. The paper asserts this robustness and shows nothing.",
-        table(
-            ["method", "attack", "attackers", "honest RMSE kPa", "vs clean", "trust att./honest"],
+        "Attackers (drawn from the seed) corrupt their update before sending: sign-flip "
+        "(-update), scale (x factor) or Gaussian noise, on every shared tier (`shared`), on "
+        "the global tier only or on the cluster tier only. RMSE over the honest facilities' "
+        "final evaluation; change vs the same method without attack, paired by seed (%, 95 % "
+        "t interval). The last column is HierFedCEA's mean trust score of attackers / honest "
+        "facilities over the rounds. `hierfedcea-normalized` is HierFedCEA with FLTrust's norm "
+        "rescaling of tier-1 updates (`aggregation.trust-normalize`). The paper asserts this "
+        "robustness and shows nothing.",
+        side_by_side(
+            ["method", "attack", "tiers", "attackers"],
+            ["honest RMSE kPa", "vs clean %", "trust att./honest"],
             rows,
         ),
     ]
-    return _section("Byzantine robustness", blocks, figs, prefix, b)
+    if any(versus.values()):
+        blocks += [
+            "At the largest fraction of each attack: the HierFedCEA method's change vs clean "
+            "minus the other method's, paired by seed (points; below zero: HierFedCEA "
+            "degrades less).",
+            side_by_side(
+                ["attack", "tiers", "fraction", "method", "against"],
+                ["difference of changes", "verdict"],
+                versus,
+            ),
+        ]
+    return _section("Byzantine robustness", blocks, figs, prefix, per)
+
+
+def _per_seed(values: list[Any], t: Any) -> str:
+    return ", ".join(f"> {t}" if v is None else str(v) for v in values)
 
 
 def _ablations(
-    s: Summaries, paper: dict[str, Any], figs: list[str], prefix: str, claims: list[Claim]
+    per: PerProtocol,
+    paper: dict[str, Any],
+    figs: Mapping[str, list[str]],
+    prefix: str,
+    claims: Claims,
 ) -> str:
-    a = s["ablations"]
-    full = a["facts"].get("full", "hierfedcea")
-    t = a["setup"].get("rounds_T")
-    rows = [
-        [
-            r["method"],
-            ci(r["rmse_vpd_kpa_mean"], r["rmse_vpd_kpa_ci95"]),
-            pct(r.get("change_vs_full_pct_mean")),
-            pvalue(r.get(f"wilcoxon_vs_{full}_p")),
-            ci(r["worst_rmse_vpd_kpa_mean"], r["worst_rmse_vpd_kpa_ci95"]),
-            ", ".join(f"> {t}" if v is None else str(v) for v in r["rounds_to_threshold"]),
+    first = _first(per)
+    full = first["facts"].get("full", "hierfedcea")
+    relative = first["facts"].get("relative_threshold", 0.9)
+    quality: dict[str, Rows] = {}
+    moves: dict[str, Rows] = {}
+    for p, rs in _tables(per, "main").items():
+        t = per[p]["setup"].get("rounds_T")
+        quality[p] = [
+            (
+                [r["method"]],
+                [
+                    ci(r["rmse_vpd_kpa_mean"], r["rmse_vpd_kpa_ci95"]),
+                    paired_interval(r, "vs_full_kpa") if r["method"] != full else "-",
+                    _verdict(r, "vs_full_kpa") if r["method"] != full else "-",
+                    pvalue(r.get(f"wilcoxon_vs_{full}_p")),
+                ],
+            )
+            for r in rs
         ]
-        for r in a["tables"].get("main", [])
-    ]
+        moves[p] = [
+            (
+                [r["method"]],
+                [
+                    ci(r.get("moves_mean"), r.get("moves_ci95"), 1) if "moves" in r else "-",
+                    ci(r.get("flip_backs_mean"), r.get("flip_backs_ci95"), 1)
+                    if "flip_backs" in r
+                    else "-",
+                    _per_seed(r.get("rounds_to_threshold", []), t),
+                    _per_seed(r.get("rounds_to_relative", []), t),
+                ],
+            )
+            for r in rs
+        ]
     blocks = [
         "HierFedCEA without trust weighting (tier 1 weighted by n_k), without cluster "
-        "refinement (crop-family clusters only), with flat tiers (all 36 parameters global) "
-        "and without the proximal term. Wilcoxon against full HierFedCEA, paired by (seed, "
-        "facility); rounds to the threshold per seed.",
-        table(
+        "refinement (crop-family clusters only), with flat tiers (all 36 parameters global), "
+        "without the proximal term, and the refinement variant (ours, not the paper's) beside "
+        f"the paper's rule. Difference from full {full} paired by seed (kPa, 95 % t interval, "
+        "verdict); Wilcoxon of per-facility RMSE paired by (seed, facility).",
+        side_by_side(["variant"], ["RMSE kPa", f"minus {full}", "verdict", "Wilcoxon p"], quality),
+        "Refinement per run (mean over seeds, 95 % CI): *moves* = cluster reassignments, "
+        "*flip-backs* = moves of a facility into a cluster it had left earlier in the run; "
+        f"rounds to the threshold (0.10 kPa) and to {relative:g} x the round-0 RMSE, per seed.",
+        side_by_side(
+            ["variant"],
             [
-                "variant",
-                "RMSE kPa",
-                f"vs {full}",
-                "Wilcoxon p",
-                "worst facility",
-                "rounds per seed",
+                "moves / run",
+                "flip-backs / run",
+                "rounds to 0.10 kPa",
+                f"rounds to {relative:g} x round 0",
             ],
-            rows,
+            moves,
         ),
     ]
-    return _section("Ablations", blocks, figs, prefix, a)
+    return _section("Ablations", blocks, figs, prefix, per)
 
+
+Section = Callable[[PerProtocol, dict[str, Any], Mapping[str, list[str]], str, Claims], str]
 
 #: Section writers, in report order.
-SECTIONS: dict[str, Callable[[Summaries, dict[str, Any], list[str], str, list[Claim]], str]] = {
+SECTIONS: dict[str, Section] = {
     "table2": _table2,
     "heterogeneity": _heterogeneity,
     "privacy": _privacy,
