@@ -134,8 +134,10 @@ def _initial_arrays(seed: int) -> dict[str, NDArray[np.float32]]:
 
 def _plan(cfg: RunConfig, tier_map: TierMap, num_examples: int) -> PrivacyPlan | None:
     """The facility's privacy plan; shared by every job with the same privacy settings."""
-    if method_spec(cfg.strategy.name).tier_map == "local" or cfg.privacy.mode == "none":
-        return None  # Local-Only releases nothing, so there is nothing to protect
+    local_only = method_spec(cfg.strategy.name).tier_map == "local"
+    if cfg.privacy.mode == "none" or (local_only and not cfg.privacy.clip_only):
+        return None  # Local-Only releases nothing, so there is nothing to protect (its
+        # clip-only control clips, so that every method's clip-only row is comparable)
     return _calibrated(
         cfg.privacy,
         tier_map.tiers_present,

@@ -3,7 +3,10 @@
 Both pool raw operational data on one server, which is exactly what the paper's facility
 operators refuse; they are the references a federated method is measured against, not
 candidates.  Neither adds differential-privacy noise: there is nothing to protect once the
-raw data have left the facility (``privacy.*`` is ignored and recorded as such).
+raw data have left the facility (``privacy.*`` is ignored and recorded as such), except in
+their *clip-only control* (:func:`is_clip_only`: DP-SGD's per-example clipping with zero
+noise), where they clip every example's gradient the same way (one tier, ``C_global``) so
+that the clip-only rows of every method are comparable.
 
 Centralized (paper section VII-B, baseline 2)
     One :class:`~hierfedcea.model.PIDMLP` trained on the union of every facility's training
@@ -30,6 +33,7 @@ Evaluation is the federated methods' final evaluation, :func:`evaluate_model` wi
 
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing as mp
 import time
 from collections.abc import Sequence
@@ -47,12 +51,14 @@ from hierfedcea.config import NON_FEDERATED_METHODS, RunConfig, to_run_config
 from hierfedcea.errors import ConfigError
 from hierfedcea.methods import tier_map_named
 from hierfedcea.model import PIDMLP, state_arrays
+from hierfedcea.privacy.config import PrivacyConfig
 from hierfedcea.results import JobRecorder, atomic_write_json, fleet_summary
 from hierfedcea.strategies.registry import initial_model
 from hierfedcea.training import LocalTrainer
 
 __all__ = [
     "PooledBudget",
+    "is_clip_only",
     "pooled_budget",
     "pooled_training_set",
     "run_pooled",
@@ -108,12 +114,27 @@ def pooled_training_set(
     return torch.cat([p.X_train for p in parts]), torch.cat([p.Y_train for p in parts])
 
 
-def _trainer(cfg: RunConfig, model: PIDMLP) -> LocalTrainer:
-    """Plain SGD (no DP, no proximal term) with the run's batch size and learning rate."""
+def is_clip_only(privacy: PrivacyConfig) -> bool:
+    """Whether ``privacy`` is a clip-only control (:attr:`PrivacyConfig.clip_only`)."""
+    return privacy.clip_only
+
+
+def _trainer(cfg: RunConfig, model: PIDMLP, num_examples: int) -> LocalTrainer:
+    """SGD (no noise, no proximal term) with the run's batch size and learning rate.
+
+    Plain SGD, or in a clip-only control every example's gradient clipped to ``C_global``
+    (one tier: the pooled model has one).  No guarantee is claimed there (no noise: epsilon
+    is infinite), so ``delta`` is only lowered below ``1 / n`` of the pooled data to pass the
+    trainer's check.
+    """
+    privacy = None
+    if is_clip_only(cfg.privacy):
+        delta = min(cfg.privacy.delta, 0.5 / max(num_examples, 1))
+        privacy = dataclasses.replace(cfg.privacy, delta=delta, target_epsilon_joint=None)
     return LocalTrainer(
         model,
         tier_map_named("flat"),
-        privacy=None,
+        privacy=privacy,
         batch_size=cfg.training.batch_size,
         lr=cfg.training.lr,
         prox_mu=0.0,
@@ -128,8 +149,12 @@ def train_centralized(cfg: RunConfig) -> tuple[Arrays, float]:
     """Train the one Centralized model; return its parameters and final mean batch loss."""
     model = initial_model(cfg)
     X, Y = pooled_training_set(cfg, range(cfg.fleet.num_facilities))
-    result = _trainer(cfg, model).train(
-        X, Y, steps=pooled_budget(cfg).pretrain_steps, generator=_generator(cfg, 0, _CENTRAL)
+    result = _trainer(cfg, model, int(X.shape[0])).train(
+        X,
+        Y,
+        steps=pooled_budget(cfg).pretrain_steps,
+        generator=_generator(cfg, 0, _CENTRAL),
+        account_spend=False,
     )
     return state_arrays(model), result.mean_loss
 
@@ -148,17 +173,22 @@ def train_current_tl(cfg: RunConfig, index: int) -> tuple[Arrays, dict[str, floa
     budget = pooled_budget(cfg)
     others = [i for i in range(cfg.fleet.num_facilities) if i != index] or [index]
     model = initial_model(cfg)
-    trainer = _trainer(cfg, model)
     X, Y = pooled_training_set(cfg, others)
-    pre = trainer.train(
-        X, Y, steps=budget.pretrain_steps, generator=_generator(cfg, index, _PRETRAIN)
-    )
     own = facility_data(cfg, index)
+    trainer = _trainer(cfg, model, max(int(X.shape[0]), own.num_train))
+    pre = trainer.train(
+        X,
+        Y,
+        steps=budget.pretrain_steps,
+        generator=_generator(cfg, index, _PRETRAIN),
+        account_spend=False,
+    )
     fine = trainer.train(
         own.X_train,
         own.Y_train,
         steps=budget.finetune_steps,
         generator=_generator(cfg, index, _FINETUNE),
+        account_spend=False,
     )
     return state_arrays(model), {"pretrain-loss": pre.mean_loss, "finetune-loss": fine.mean_loss}
 
@@ -236,7 +266,9 @@ def _pooled_info(job: RunConfig) -> dict[str, Any]:
         "finetune_steps": budget.finetune_steps,
         "batch_size": job.training.batch_size,
         "lr": job.training.lr,
-        "privacy": "none: raw data are pooled (privacy.* ignored)",
+        "privacy": "clip-only: every example's gradient clipped to C_global, no noise"
+        if is_clip_only(job.privacy)
+        else "none: raw data are pooled (privacy.* ignored)",
     }
 
 

@@ -215,6 +215,17 @@ class PrivacyConfig:
         """True unless ``mode == "none"``."""
         return self.mode != "none"
 
+    @property
+    def clip_only(self) -> bool:
+        """Whether this is a clip-only control: per-example clipping, no noise at all.
+
+        Record-level DP-SGD (``"sample"``) with every noise multiplier 0: the clipping and
+        sampling of a DP run without its noise (epsilon infinite).  Methods that add no noise
+        otherwise (Local-Only, the pooled baselines) clip in this control too.
+        """
+        noise = (self.noise_global, self.noise_cluster, self.noise_local)
+        return self.mode == "sample" and all(z == 0.0 for z in noise)
+
     def check_delta(self, num_units: int) -> None:
         """Refuse a delta that is not below ``1 / num_units``.
 

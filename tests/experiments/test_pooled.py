@@ -124,3 +124,49 @@ def test_pooled_evaluation_is_the_federated_final_evaluation(tmp_path, one_torch
     assert final["facilities"]["F01"]["rmse_vpd_kpa"] == pytest.approx(
         ref["rmse_vpd_kpa"], rel=1e-12
     )
+
+
+CLIP_ONLY = {"privacy.noise-global": 0.0, "privacy.noise-cluster": 0.0, "privacy.noise-local": 0.0}
+
+
+def test_clip_only_is_zero_noise_dp_sgd():
+    assert not pooled.is_clip_only(RunConfig().privacy)  # calibrated noise: DP
+    assert pooled.is_clip_only(small(**CLIP_ONLY).privacy)
+    assert not pooled.is_clip_only(small(**CLIP_ONLY, **{"privacy.mode": "none"}).privacy)
+    assert not pooled.is_clip_only(small(**{"privacy.noise-global": 0.0}).privacy)
+
+
+def test_the_clip_only_control_clips_the_pooled_baselines(one_torch_thread):
+    base = small(strategy="centralized")
+    plain, _ = train_centralized(base)
+    # the default DP setting is ignored by the pooled baselines: plain SGD, bit for bit
+    dp, _ = train_centralized(with_overrides(base, {"privacy.target-epsilon-joint": 2.0}))
+    assert all(torch.equal(torch.as_tensor(plain[k]), torch.as_tensor(dp[k])) for k in plain)
+    # clipping that never binds, no noise: plain SGD through the per-example path
+    loose = {**CLIP_ONLY, "privacy.clip-global": 1e9}
+    same, _ = train_centralized(with_overrides(base, loose))
+    for k in plain:
+        torch.testing.assert_close(
+            torch.as_tensor(same[k]), torch.as_tensor(plain[k]), rtol=2e-5, atol=1e-6
+        )
+    # clipping that binds changes the model (and Current-TL's too)
+    tight = {**CLIP_ONLY, "privacy.clip-global": 1e-3}
+    clipped, _ = train_centralized(with_overrides(base, tight))
+    assert max(float(abs(clipped[k] - plain[k]).max()) for k in plain) > 1e-3
+    tl_plain, _ = train_current_tl(small(strategy="current-tl"), 0)
+    tl_clip, _ = train_current_tl(small(strategy="current-tl", **tight), 0)
+    assert max(float(abs(tl_clip[k] - tl_plain[k]).max()) for k in tl_plain) > 1e-3
+
+
+def test_local_only_clips_in_its_clip_only_control():
+    from hierfedcea.clients.algorithms import _plan
+    from hierfedcea.methods import tier_map_for
+
+    for strategy in ("local", "fedavg", "hierfedcea"):
+        cfg = small(strategy=strategy, **CLIP_ONLY)
+        plan = _plan(cfg, tier_map_for(cfg), 1000)
+        assert plan is not None, strategy
+        assert plan.noise is not None, strategy
+        assert set(plan.noise.noise_multipliers) == {0.0}, strategy
+        assert set(plan.noise.clip_norms) == {1.0}, strategy
+    assert _plan(small(strategy="local"), tier_map_for(small(strategy="local")), 1000) is None
