@@ -21,8 +21,44 @@ pooled_workers: 2      # processes of the pooled baselines (Centralized, Current
 engine: flwr           # flwr: Flower's simulation engine; inprocess: same ServerApp, no Ray
 rerun: []              # experiments whose jobs run again even if finished, e.g. [table2]
 
+# Protocols (issue 10): every experiment runs under each, crossed with its methods, variants,
+# grid and seeds; name -> flat run-config overrides, applied over the experiment's overrides
+# and under its methods and variants (hierfedcea.experiments.spec). A profile (or an
+# experiment) picks some with `select_protocols: [...]` and may change one in its own
+# `protocols:` block. Jobs that resolve to the same configuration are run once.
+# ONE-PLACE SWITCH (testbed branch): once the run config has the key `protocol`, this block is
+#   paper: {protocol: paper}
+#   credible: {protocol: credible}
+protocols:
+  paper: {}
+  # STAND-IN until `protocol: credible` exists: only a larger training budget (E, lr), one
+  # part of the credible protocol; the report prints these overrides beside the name.
+  credible:
+    training.local-steps: 20
+    training.lr: 0.05
+
+# Controls the experiment configs reference by interpolation (${controls.<name>}), each
+# defined here once.
+controls:
+  # The clip-only control: DP-SGD's per-example clipping and Poisson sampling, no noise
+  # (PrivacyConfig.clip_only; Local-Only and the pooled baselines clip in it too).
+  # ONE-PLACE SWITCH (privacy branch): once the privacy config has its clip-only mode, this is
+  #   {privacy.mode: clip}   (and PrivacyConfig.clip_only must accept that mode)
+  clip_only:
+    privacy.mode: sample
+    privacy.noise-global: 0.0
+    privacy.noise-cluster: 0.0
+    privacy.noise-local: 0.0
+  # HierFedCEA's refinement variant beside the paper's rule (ablations).
+  # ONE-PLACE SWITCH (testbed branch): the variant's own key, e.g.
+  #   {strategy: hierfedcea, aggregation.refine-rule: <the variant>}
+  # STAND-IN until then: a higher refinement threshold (a margin before a facility moves).
+  refine_variant:
+    strategy: hierfedcea
+    aggregation.tau: 0.3
+
 profiles:
-  # CI smoke test: everything end to end on a small fleet, in a few minutes.
+  # CI smoke test: everything end to end on a small fleet, in a few minutes, both protocols.
   quick:
     seeds: [0]
     overrides:
@@ -31,7 +67,8 @@ profiles:
       eval.round-hours: 6.0
       eval.final-days: 2.0
       eval.final-start-day: 10
-  # The reproduction: the paper's fleet (30 facilities), T = 100 rounds, 5 seeds.
+  # The reproduction: the paper's fleet (30 facilities), T = 100 rounds, 5 seeds; every
+  # experiment's own full block states its seeds, rounds and evaluation horizons.
   full:
     seeds: [0, 1, 2, 3, 4]
     overrides:

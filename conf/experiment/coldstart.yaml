@@ -17,4 +17,7 @@ profiles:
   full:   # 3 seeds; the curve is the per-round evaluation, the final evaluation is not used
     seeds: [0, 1, 2]
     overrides:
+      num-facilities: 30
+      num-server-rounds: 100
+      eval.round-hours: 6.0
       eval.final-days: 1.0

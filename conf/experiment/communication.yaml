@@ -8,3 +8,11 @@ analysis:
   paper-total-bytes: 840000
   paper-facilities: 30
   paper-rounds: 100
+profiles:
+  full:   # Table II's full setting (its jobs, shared)
+    seeds: [0, 1, 2, 3, 4]
+    overrides:
+      num-facilities: 30
+      num-server-rounds: 100
+      eval.round-hours: 6.0
+      eval.final-days: 180.0

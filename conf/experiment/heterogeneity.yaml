@@ -13,5 +13,7 @@ profiles:
   full:
     seeds: [0, 1, 2]
     overrides:
-      eval.final-days: 30.0
+      num-facilities: 30
+      num-server-rounds: 100
       eval.round-hours: 0.0
+      eval.final-days: 30.0

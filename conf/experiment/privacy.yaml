@@ -2,7 +2,9 @@
 # Privacy-utility sweep (section VIII-C). Epsilon is the JOINT record-level guarantee of
 # everything a facility releases (both shared tiers, and the noised local tier) at
 # delta = 1e-5 over the planned rounds, calibrated before training and split equally over
-# the tiers' inverse noise variance; epsilon = inf is privacy.mode = none.
+# the tiers' inverse noise variance; epsilon = inf is privacy.mode = none. The clip-only
+# control (the same clipping and sampling, no noise) is the reference of the noise's own
+# cost at every epsilon.
 title: "Privacy-utility sweep"
 methods: [hierfedcea]
 variants:
@@ -12,9 +14,14 @@ variants:
   eps8: {privacy.target-epsilon-joint: 8.0}
   eps16: {privacy.target-epsilon-joint: 16.0}
   epsinf: {privacy.mode: none}
+  clip-only: ${controls.clip_only}
+analysis:
+  clip-variant: clip-only
 profiles:
   full:   # 3 seeds, 30-day final evaluation, no per-round evaluation (3-hour budget)
     seeds: [0, 1, 2]
     overrides:
-      eval.final-days: 30.0
+      num-facilities: 30
+      num-server-rounds: 100
       eval.round-hours: 0.0
+      eval.final-days: 30.0

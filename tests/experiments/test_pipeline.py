@@ -61,8 +61,10 @@ def test_plan_run_summarise_report(tmp_path, one_torch_thread):
     assert sorted(r["kind"] for r in manifest["runs"].values()) == ["federated", "pooled"]
 
     summary_dir = summarize(tmp_path, echo=False)
-    s = read_summaries(summary_dir)
-    assert set(s) == {*EXPERIMENTS, "_run"}
+    summaries = read_summaries(summary_dir)
+    assert summaries.names == [""]  # no protocols: the summaries as before
+    s = summaries.protocols[""]
+    assert set(s) == set(EXPERIMENTS)
     rows = {r["method"]: r for r in s["table2"]["tables"]["main"]}
     assert list(rows) == ["local", "centralized", "current-tl", "fedavg", "hierfedcea"]
     assert all(r["rmse_vpd_kpa_mean"] > 0 for r in rows.values())
@@ -140,3 +142,47 @@ def test_plan_run_summarise_report(tmp_path, one_torch_thread):
         execute(
             plan, tmp_path, profile="tiny", options=dataclasses.replace(options, rerun=("table9",))
         )
+
+
+CLIP = {"privacy.noise-global": 0.0, "privacy.noise-cluster": 0.0, "privacy.noise-local": 0.0}
+
+
+@pytest.mark.slow
+def test_two_protocols_and_clip_only_end_to_end(tmp_path, one_torch_thread):
+    common = {
+        **COMMON,
+        "overrides": {**COMMON["overrides"], "num-facilities": 3},
+        "protocols": {"paper": {}, "long": {"training.local-steps": 2}},
+    }
+    spec = spec_from_mapping(
+        "table2",
+        {
+            "methods": ["local", "centralized", "hierfedcea"],
+            "variants": {"main": {}, "clip-only": CLIP},
+            "analysis": {"main-variant": "main", "clip-variant": "clip-only"},
+        },
+        "tiny",
+        common,
+    )
+    plan = plan_jobs([spec])
+    assert len(plan.jobs) == 2 * 3 * 2
+    options = RunnerOptions(engine="inprocess", echo=False, pooled_workers=1)
+    manifest = execute(plan, tmp_path, profile="tiny", options=options)
+    assert all(j["status"] == "done" for j in manifest["jobs"].values())
+    assert manifest["experiments"]["table2"]["protocols"]["long"] == {"training.local-steps": 2}
+    summaries = read_summaries(summarize(tmp_path, echo=False))
+    assert summaries.names == ["paper", "long"]
+    for protocol in summaries.names:
+        t2 = summaries.protocols[protocol]["table2"]
+        clip = {r["method"]: r for r in t2["tables"]["clip"]}
+        assert set(clip) == {"local", "centralized", "hierfedcea"}
+        # the control really clips: it trains a different model than the main row, for the
+        # methods that add no noise too
+        for method in ("local", "centralized", "hierfedcea"):
+            assert clip[method]["dp_minus_clip_kpa_mean"] != 0.0, (protocol, method)
+    budget = summaries.run["budget"]["experiments"]["table2"]
+    assert budget["long"]["local_steps"] == [2]
+    assert budget["paper"]["local_steps"] == [5]
+    text = write_report(tmp_path / "summary", tmp_path / "report").read_text()
+    assert "RMSE ours (paper) | RMSE ours (long)" in text
+    assert "* `long`: `training.local-steps=2`" in text

@@ -240,9 +240,10 @@ def test_the_repository_configs_plan_every_experiment():
         "byzantine",
         "ablations",
     ]
+    # every experiment under both protocols
+    assert all([p for p, _ in s.protocols] == ["paper", "credible"] for s in specs)
     table2 = plan.rows_of("table2")
-    assert len(table2) == 9 * 5  # 9 methods x 5 seeds
-    assert {r.method for r in table2} == {
+    methods = {
         "local",
         "centralized",
         "current-tl",
@@ -253,25 +254,59 @@ def test_the_repository_configs_plan_every_experiment():
         "fedper",
         "hierfedcea",
     }
-    assert sum(j.kind == "pooled" for j in plan.jobs) == 10
-    cfg = next(j for j in plan.jobs if j.name == "hierfedcea-seed0").config
+    # 2 protocols x 9 methods x (main, clip-only) x 5 seeds
+    assert len(table2) == 2 * 9 * 2 * 5
+    assert {r.method for r in table2} == methods
+    assert {r.variant for r in table2} == {"main", "clip-only"}
+    assert sum(j.kind == "pooled" for j in plan.jobs) == 2 * 2 * 2 * 5
+    cfg = next(j for j in plan.jobs if j.name == "paper-hierfedcea-seed0").config
     assert (cfg.fleet.num_facilities, cfg.num_server_rounds, cfg.eval.final_days) == (
         30,
         100,
         180.0,
     )
-    # the privacy sweep varies the joint target, and inf is privacy off
+    # the clip-only control is the one block of conf/experiments.yaml, interpolated
+    clip = next(j for j in plan.jobs if j.name == "paper-fedavg-clip-only-seed0").config
+    assert clip.privacy.clip_only
+    assert next(
+        j for j in plan.jobs if j.name == "paper-local-clip-only-seed0"
+    ).config.privacy.clip_only
+    # the privacy sweep varies the joint target, inf is privacy off, and clip-only is its control
     eps = {r.variant for r in plan.rows_of("privacy")}
-    assert eps == {"eps1", "eps2", "eps4", "eps8", "eps16", "epsinf"}
+    assert eps == {"eps1", "eps2", "eps4", "eps8", "eps16", "epsinf", "clip-only"}
     # communication adds no job: it reads Table II's
     assert {r.job for r in plan.rows_of("communication")} <= {r.job for r in table2}
+    # attacks on one tier only for HierFedCEA's methods; trust with and without rescaling
+    byz = plan.rows_of("byzantine")
+    one_tier = {r.method for r in byz if r.variant.endswith(("-global", "-cluster"))}
+    assert one_tier == {"hierfedcea", "hierfedcea-normalized", "hierfedcea-no-trust"}
+    tiers = {
+        j.config.attack.tiers
+        for j in plan.jobs
+        if j.name.startswith("paper-hierfedcea-sign-flip30")
+    }
+    assert tiers == {"shared", "global", "cluster"}
+    normalized = next(j for j in plan.jobs if j.name == "paper-hierfedcea-normalized-clean-seed0")
+    assert normalized.config.strategy.trust_normalize
+    # the refinement variant beside the paper's rule
+    assert "refine-variant" in {r.method for r in plan.rows_of("ablations")}
+    # every experiment's full settings are explicit: seeds, rounds and horizons per experiment
+    for spec in specs:
+        overrides = dict(spec.overrides)
+        assert {
+            "num-facilities",
+            "num-server-rounds",
+            "eval.final-days",
+            "eval.round-hours",
+        } <= set(overrides), spec.name
 
 
 def test_the_quick_profile_is_small():
-    _, _, quick = load_plan(_compose("experiment=all", "profile=quick"))
+    _, specs, quick = load_plan(_compose("experiment=all", "profile=quick"))
     _, _, full = load_plan(_compose("experiment=all", "profile=full"))
     assert len(quick.jobs) < len(full.jobs) / 4
     assert {j.config.fleet.num_facilities for j in quick.jobs} == {8}
+    assert all(len(s.protocols) == 2 for s in specs)  # CI runs both protocols
 
 
 def test_unknown_profile_is_refused():
