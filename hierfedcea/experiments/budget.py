@@ -163,7 +163,7 @@ def manifest_budget(manifest: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def _num(value: float) -> str:
-    return f"{value:,.0f}" if value >= 10 else f"{value:.1f}"
+    return f"{value:,.0f}" if value >= 10 or value == 0 else f"{value:.1f}"
 
 
 def format_budget(data: Mapping[str, Any]) -> str:
