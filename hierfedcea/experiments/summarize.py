@@ -184,7 +184,8 @@ class SummarySet:
     protocols : dict
         ``{protocol: {experiment: summary}}`` in the run's protocol order; the unnamed
         protocol ``""`` holds the summaries written directly in the directory (a run
-        without protocols, or one summarised before they existed).
+        without protocols, or one summarised before they existed; ignored when
+        ``run.json`` names the protocols and ``""`` is not one of them).
     """
 
     run: dict[str, Any] = field(default_factory=dict)
@@ -217,7 +218,7 @@ def read_summaries(summary_dir: Path) -> SummarySet:
     order = [p for p in run.get("protocols", {}) if p in found]
     protocols: dict[str, dict[str, dict[str, Any]]] = {}
     top = _read_dir(summary_dir)
-    if top:
+    if top and ("protocols" not in run or "" in run["protocols"]):  # not a stale leftover
         protocols[""] = top
     for name in order + sorted(set(found) - set(order)):
         if found[name]:

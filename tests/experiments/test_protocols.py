@@ -140,3 +140,27 @@ def test_the_budget_counts_shared_jobs_once_and_charges_them_to_the_first_user()
         },
     }
     assert manifest_budget(manifest) == budget
+
+
+def test_stale_one_protocol_summaries_are_not_read_as_a_protocol(tmp_path):
+    (tmp_path / "paper").mkdir()
+    (tmp_path / "paper" / "table2.json").write_text(json.dumps({"experiment": "table2"}))
+    (tmp_path / "table2.json").write_text(json.dumps({"experiment": "old"}))  # a leftover
+    (tmp_path / "run.json").write_text(json.dumps({"protocols": {"paper": {}}}))
+    assert read_summaries(tmp_path).names == ["paper"]
+
+
+def test_the_results_copy_mirrors_the_summaries(tmp_path):
+    from hierfedcea.experiments.report import _mirror
+
+    source, out = tmp_path / "summary", tmp_path / "results"
+    (source / "paper").mkdir(parents=True)
+    (source / "paper" / "table2.json").write_text("{}")
+    (source / "run.json").write_text("{}")
+    out.mkdir()
+    (out / "table2.json").write_text("{}")  # the one-protocol layout of an earlier run
+    (out / "table2-main.csv").write_text("")
+    (out / "README").write_text("kept")  # not a summary
+    _mirror(source, out)
+    files = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
+    assert files == ["README", "paper/table2.json", "run.json"]

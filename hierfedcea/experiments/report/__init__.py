@@ -181,15 +181,27 @@ def write_report(
     target.parent.mkdir(parents=True, exist_ok=True)
     target.write_text(render(sset, paper, figures, prefix, source), encoding="utf-8")
     if results_dir is not None:
-        out = Path(results_dir).resolve()
-        out.mkdir(parents=True, exist_ok=True)
-        if out != summary_dir:
-            for path in summary_dir.rglob("*"):
-                if path.suffix in (".json", ".csv"):
-                    dest = out / path.relative_to(summary_dir)
-                    dest.parent.mkdir(parents=True, exist_ok=True)
-                    shutil.copy2(path, dest)
+        _mirror(summary_dir, Path(results_dir).resolve())
     return target
+
+
+def _mirror(source: Path, out: Path) -> None:
+    """Make ``out``'s summaries (JSON, CSV, any depth) a copy of ``source``'s.
+
+    Summaries ``out`` has and ``source`` has not (e.g. the one-protocol layout of an earlier
+    run) are removed, so that ``out`` never mixes two runs.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    if out == source:
+        return
+    wanted = {p.relative_to(source) for p in source.rglob("*") if p.suffix in (".json", ".csv")}
+    for path in out.rglob("*"):
+        if path.suffix in (".json", ".csv") and path.relative_to(out) not in wanted:
+            path.unlink()
+    for rel in sorted(wanted):
+        dest = out / rel
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(source / rel, dest)
 
 
 def _relative(path: Path, start: Path) -> str:
