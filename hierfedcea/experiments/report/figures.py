@@ -174,7 +174,12 @@ def _coldstart(s: Summaries, paper: dict[str, Any], img: Path) -> list[str]:
 
 
 def _byzantine(s: Summaries, paper: dict[str, Any], img: Path) -> list[str]:
-    rows = s["byzantine"].get("tables", {}).get("main", [])
+    # the fraction sweeps attack every shared tier; the one-tier attacks are in the tables
+    rows = [
+        r
+        for r in s["byzantine"].get("tables", {}).get("main", [])
+        if r.get("tiers", "shared") == "shared"
+    ]
     attacks = sorted({r["attack"] for r in rows if r["attack"] != "none"})
     methods = list(dict.fromkeys(r["method"] for r in rows))
 
