@@ -65,7 +65,7 @@ def test_two_protocols_side_by_side(tmp_path):
     assert "* `paper`: no overrides" in text
     assert "| ours (paper) | verdict (paper) | ours (credible) | verdict (credible) |" in text
     assert "RMSE ours (paper) | RMSE ours (credible)" in text
-    assert "DP - clip (paper) | DP - clip (credible)" in text
+    assert "main - clip (paper) | main - clip (credible)" in text
     assert "vs clip-only % (paper) | vs clip-only % (credible)" in text
     assert "## What the testbed can and cannot say" in text
     assert "Protocol `paper`:" in text

@@ -326,6 +326,8 @@ def _ranking(s: Summaries, paper: Paper) -> Claim | None:
     agreement = (
         f"Kendall's W over {w.get('seeds', 0)} seeds {num(w.get('w'), 2)} "
         f"(p = {pvalue(w.get('pvalue'))})"
+        if w.get("seeds", 0) >= 2
+        else f"{w.get('seeds', 0)} seed: no Kendall's W"
     )
     if not stable:
         verdict = NO_DIFFERENCE

@@ -70,6 +70,17 @@ def _verdict(d: Mapping[str, Any], prefix: str) -> str:
     return str(d.get(f"{prefix}_verdict", "-"))
 
 
+def _kendall(facts: Mapping[str, Any]) -> str:
+    w, wf = facts.get("kendall_w", {}), facts.get("kendall_w_federated", {})
+    if w.get("seeds", 0) < 2:
+        return f"{w.get('seeds', 0)} seed, no W"
+    return (
+        f"all methods W = {num(w.get('w'), 2)} (chi-square p = {pvalue(w.get('pvalue'))}, "
+        f"{w.get('seeds', 0)} seeds), the six federated W = {num(wf.get('w'), 2)} "
+        f"(p = {pvalue(wf.get('pvalue'))})"
+    )
+
+
 # ---------------------------------------------------------------------------- Table II
 def _table2(
     per: PerProtocol,
@@ -174,14 +185,7 @@ def _table2(
     k, t, e = setup["facilities"], setup["rounds_T"], setup["local_steps_E"]
     ff = first["facts"]
     relative = ff.get("relative_threshold", 0.9)
-    kendall = "; ".join(
-        f"{protocol_label(p)}: all methods W = {num(f.get('kendall_w', {}).get('w'), 2)} "
-        f"(chi-square p = {pvalue(f.get('kendall_w', {}).get('pvalue'))}, "
-        f"{f.get('kendall_w', {}).get('seeds', 0)} seeds), the six federated W = "
-        f"{num(f.get('kendall_w_federated', {}).get('w'), 2)} "
-        f"(p = {pvalue(f.get('kendall_w_federated', {}).get('pvalue'))})"
-        for p, f in facts.items()
-    )
+    kendall = "; ".join(f"{protocol_label(p)}: {_kendall(f)}" for p, f in facts.items())
     blocks = [
         f"Means over seeds with 95 % Student-t intervals (T = {t} rounds; RMSE, std and "
         "overshoot of VPD in kPa / kPa / %, means over the fleet's facilities of the final "
@@ -245,11 +249,12 @@ def _table2(
     if clip:
         blocks += [
             "**Clip-only controls**: each method trained with the same per-example clipping "
-            "and sampling and no noise. DP - clip is the paired cost of the noise alone (kPa, "
-            "by seed); Local-Only and the pooled baselines add no noise in their main row, so "
-            "their difference is what clipping itself does to them.",
+            "and sampling and no noise. Main - clip is paired by seed (kPa, 95 % t interval): "
+            "for the DP methods the cost of the noise alone; Local-Only and the pooled "
+            "baselines add no noise in their main row, so theirs is what clipping itself does "
+            "to them (with the sign reversed).",
             side_by_side(
-                ["method"], ["RMSE clip-only", "DP - clip", "DP vs clip", "verdict"], clip
+                ["method"], ["RMSE clip-only", "main - clip", "main vs clip", "verdict"], clip
             ),
         ]
     return _section("Table II: federation benefit", blocks, figs, prefix, per)
@@ -331,9 +336,9 @@ def _privacy(
                     num(r.get("epsilon_joint_rdp_mean"), 2),
                     ci(r["rmse_vpd_kpa_mean"], r["rmse_vpd_kpa_ci95"]),
                     paired_interval(r, "delta_vs_inf_pct", 1)
-                    + f" ({_verdict(r, 'delta_vs_inf_pct')})",
+                    + f"; {_verdict(r, 'delta_vs_inf_pct')}",
                     paired_interval(r, "delta_vs_clip_pct", 1)
-                    + f" ({_verdict(r, 'delta_vs_clip_pct')})"
+                    + f"; {_verdict(r, 'delta_vs_clip_pct')}"
                     if "delta_vs_clip_pct_mean" in r
                     else "-",
                 ],
