@@ -227,6 +227,7 @@ def _compose(*overrides):
     return OmegaConf.to_container(cfg, resolve=True)
 
 
+@pytest.mark.slow
 def test_the_repository_configs_plan_every_experiment():
     settings, specs, plan = load_plan(_compose("experiment=all", "profile=full"))
     assert settings.profile == "full"
@@ -301,6 +302,7 @@ def test_the_repository_configs_plan_every_experiment():
         } <= set(overrides), spec.name
 
 
+@pytest.mark.slow
 def test_the_quick_profile_is_small():
     _, specs, quick = load_plan(_compose("experiment=all", "profile=quick"))
     _, _, full = load_plan(_compose("experiment=all", "profile=full"))
