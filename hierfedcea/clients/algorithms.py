@@ -43,7 +43,7 @@ from hierfedcea.privacy.calibration import PrivacyPlan, plan_privacy
 from hierfedcea.privacy.config import PrivacyConfig
 from hierfedcea.strategies.records import arrays_to_record, record_to_arrays
 from hierfedcea.strategies.registry import initial_model
-from hierfedcea.tiers import SHARED_TIERS, Tier, TierMap, record_key
+from hierfedcea.tiers import SHARED_TIERS, Tier, TierMap, parse_record_key, record_key
 from hierfedcea.training import LocalTrainer, LocalTrainResult
 
 __all__ = ["Call", "TieredClient", "TrainRound", "local_data", "prepare_plan", "trainer_for"]
@@ -173,8 +173,10 @@ def _initial_arrays(seed: int) -> dict[str, NDArray[np.float32]]:
 
 def _plan(cfg: RunConfig, tier_map: TierMap, num_examples: int) -> PrivacyPlan | None:
     """The facility's privacy plan; shared by every job with the same privacy settings."""
-    if method_spec(cfg.strategy.name).tier_map == "local" or cfg.privacy.mode == "none":
-        return None  # Local-Only releases nothing, so there is nothing to protect
+    local_only = method_spec(cfg.strategy.name).tier_map == "local"
+    if cfg.privacy.mode == "none" or (local_only and not cfg.privacy.clip_only):
+        return None  # Local-Only releases nothing, so there is nothing to protect (its
+        # clip-only control clips, so that every method's clip-only row is comparable)
     return _calibrated(
         cfg.privacy,
         tier_map.tiers_present,
@@ -221,6 +223,11 @@ def _attackers(num_facilities: int, fraction: float, seed: int) -> frozenset[int
     count = round(fraction * num_facilities)
     rng = np.random.default_rng([seed, 0xBAD])
     return frozenset(int(i) for i in rng.permutation(num_facilities)[:count])
+
+
+def _tier_of_key(key: str) -> str:
+    """The tier name of an exchanged record key (``"global/fc1.weight"`` -> ``"global"``)."""
+    return parse_record_key(key)[0].value
 
 
 # ---------------------------------------------------------------------------- tiered
@@ -322,7 +329,9 @@ class TieredClient:
         sent = {k: np.asarray(received[n]) for k, n in keys.items()}
         trained = {k: v for k, v in record_to_arrays(record).items() if k in sent}
         rng = np.random.default_rng([call.cfg.seed, call.index, call.server_round])
-        return arrays_to_record(corrupt_parameters(sent, trained, attack.core(), rng))
+        return arrays_to_record(
+            corrupt_parameters(sent, trained, attack.core(), rng, tier_of=_tier_of_key)
+        )
 
     def _train_metrics(
         self, call: Call, n: int, fs: FacilityState, result: LocalTrainResult

@@ -83,6 +83,7 @@ def _job_dirs(tmp_path) -> list:  # type: ignore[no-untyped-def]
 def test_bundled_run_equals_one_message_per_job(tmp_path) -> None:  # type: ignore[no-untyped-def]
     plain = _run(tmp_path / "plain", bundle=False)
     bundled_grid = _run(tmp_path / "bundled", bundle=True)
+
     # one message per facility per round (and for the final evaluation), not one per job
     # (the preparation queries before round 1 are one per facility either way)
     def work(grid):  # type: ignore[no-untyped-def]

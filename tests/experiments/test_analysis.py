@@ -2,59 +2,16 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from hierfedcea.config import RunConfig, to_run_config, with_overrides
 from hierfedcea.experiments.analysis import coldstart as cold
 from hierfedcea.experiments.analysis.table2 import analyze_table2, method_metrics
 from hierfedcea.experiments.collect import JobOutput, Outputs
 from hierfedcea.experiments.report import evaluate_claims, load_paper
-from hierfedcea.results import JobRecorder
-
-K = 4
-IDS = [f"F{i:02d}" for i in range(K)]
-
-
-def write_job(
-    root: Path, name: str, overrides: dict, rmse: list[float], curve: list[list[float]]
-) -> Path:
-    """A job directory as a run leaves it: config.json, rounds.jsonl (curve[r][k]), final.json."""
-    cfg = with_overrides(RunConfig(), {"num-facilities": K, **overrides})
-    rec = JobRecorder(root / name)
-    rec.write_config({"run_config": to_run_config(cfg), "job": name, "index": 0})
-    for r, values in enumerate(curve, start=1):
-        rec.append_round(
-            {
-                "round": r,
-                "eval_model_round": r - 1,
-                "facilities": {
-                    fid: {"eval.rmse_vpd_kpa": v}
-                    for fid, v in zip(IDS, values, strict=True)
-                    if v is not None
-                },
-                "bytes_up": {},
-                "bytes_down": {},
-            }
-        )
-    rec.write_final(
-        {
-            "facilities": {
-                fid: {
-                    "rmse_vpd_kpa": v,
-                    "std_vpd_kpa": v,
-                    "overshoot_pct": 10.0,
-                    "energy_kwh_m2_day": 2.0,
-                }
-                for fid, v in zip(IDS, rmse, strict=True)
-            }
-        }
-    )
-    rec.close()
-    return root / name
+from tests.experiments._fake import IDS, K, write_job, write_manifest
 
 
 def test_rounds_to_threshold_reads_the_model_round(tmp_path):
@@ -70,15 +27,7 @@ def test_rounds_to_threshold_reads_the_model_round(tmp_path):
 
 
 def manifest(root: Path, rows: list[dict], jobs: dict[str, dict]) -> None:
-    (root / "manifest.json").write_text(
-        json.dumps(
-            {
-                "profile": "hand",
-                "experiments": {"table2": {"rows": rows, "analysis": {}}},
-                "jobs": jobs,
-            }
-        )
-    )
+    write_manifest(root, {"table2": {"rows": rows, "analysis": {}}}, jobs)
 
 
 def test_table2_energy_reduction_and_wilcoxon_pairing(tmp_path):
@@ -140,7 +89,15 @@ def test_cold_start_days_to_85_percent(tmp_path, monkeypatch):
     assert days_to_fraction(c["days"], c["performance"], c["fleet_performance"]) == 4.0
 
 
-def _summaries(p_equiv: float, h: float, c: float, rounds_h: float | None) -> dict:
+def _summaries(
+    equiv: tuple[float, float],
+    h: float,
+    c: float,
+    gap: tuple[float, float],
+    rounds_h: float | None,
+    diff: tuple[float, float] = (-0.03, -0.02),
+) -> dict:
+    """One protocol's Table II facts with the paired intervals the verdicts read."""
     paper = load_paper()
     methods = {}
     for m in paper["table2"]["methods"]:
@@ -152,12 +109,28 @@ def _summaries(p_equiv: float, h: float, c: float, rounds_h: float | None) -> di
             "energy_reduction_pct_ci95": 5.0,
             "rounds_median": {"hierfedcea": rounds_h, "fedavg": None}.get(m, 50.0),
             "rounds_label": "x",
-            "wilcoxon_vs_current-tl_p": p_equiv,
-            "wilcoxon_vs_current-tl_median_diff": 0.001,
+            "rounds_to_relative_median": {"hierfedcea": 10.0, "fedavg": 30.0}.get(m, 20.0),
+            "rounds_to_relative_label": "y",
+            "wilcoxon_vs_current-tl_p": 0.4,
             "wilcoxon_vs_current-tl_pairs": 150,
+            "vs_current-tl_mean": sum(equiv) / 2,
+            "vs_current-tl_low": equiv[0],
+            "vs_current-tl_high": equiv[1],
+            "vs_current-tl_n": 5,
         }
     vs = {
-        m: {"wilcoxon_p": 0.001, "wilcoxon_median_diff": -0.01, "wilcoxon_pairs": 150}
+        m: {
+            "wilcoxon_p": 0.001,
+            "wilcoxon_pairs": 150,
+            "diff_mean": sum(diff) / 2,
+            "diff_low": diff[0],
+            "diff_high": diff[1],
+            "diff_n": 5,
+            "pct_mean": sum(gap) / 2,
+            "pct_low": gap[0],
+            "pct_high": gap[1],
+            "pct_n": 5,
+        }
         for m in methods
     }
     facts = {
@@ -165,22 +138,39 @@ def _summaries(p_equiv: float, h: float, c: float, rounds_h: float | None) -> di
         "hierfedcea_vs": vs,
         "wilcoxon_against": "current-tl",
         "rounds_T": 100,
+        "kendall_w_federated": {"w": 0.2, "pvalue": 0.4, "seeds": 5},
     }
-    return {"table2": {"facts": facts | {"threshold_kpa": 0.1}}}
+    return {"table2": {"facts": facts | {"threshold_kpa": 0.1, "relative_threshold": 0.9}}}
 
 
 def test_verdicts_follow_the_rules():
     paper = load_paper()
-    claims = {c.key: c for c in evaluate_claims(_summaries(0.4, 0.066, 0.064, 50.0), paper)}
-    assert claims["equivalent-to-current-tl"].verdict == "reproduced"  # p >= 0.05
-    assert claims["within-6pct-of-centralized"].verdict == "reproduced"  # +3.1 %
-    assert claims["hierfedcea-beats-fedavg"].verdict == "reproduced"  # p < 0.05, -27 % vs -31 %
+    s = _summaries((-0.002, 0.003), 0.066, 0.064, (1.0, 5.0), 50.0)
+    claims = {c.key: c for c in evaluate_claims(s, paper)}
+    # an interval spanning zero is "no difference measured", even for the equivalence claim
+    assert claims["equivalent-to-current-tl"].verdict == "no difference measured"
+    assert claims["within-6pct-of-centralized"].verdict == "reproduced"  # [1, 5] % <= 6 %
+    assert claims["hierfedcea-beats-fedavg"].verdict == "reproduced"  # below 0, -27 % vs -31 %
     assert claims["rounds-hierfedcea"].verdict == "reproduced"  # 50 in 40-60
     # FedAvg not reached in T = 100: the speed-up is at least 100 / 50 = 2x < 0.75 x 3.6
     assert claims["speedup-vs-fedavg"].verdict == "differs"
     assert claims["speedup-vs-fedavg"].ours.startswith(">= 2.0x")
-    claims = {c.key: c for c in evaluate_claims(_summaries(0.01, 0.075, 0.064, 0.0), paper)}
-    assert claims["equivalent-to-current-tl"].verdict == "not reproduced"
-    assert claims["within-6pct-of-centralized"].verdict == "not reproduced"  # +17 %
+    # the seeds do not agree on a ranking (W's p = 0.4): no ranking is measured
+    assert claims["federated-ranking"].verdict == "no difference measured"
+    s = _summaries((0.001, 0.01), 0.075, 0.064, (10.0, 25.0), 0.0)
+    claims = {c.key: c for c in evaluate_claims(s, paper)}
+    assert claims["equivalent-to-current-tl"].verdict == "not reproduced"  # a difference
+    assert claims["within-6pct-of-centralized"].verdict == "not reproduced"  # [10, 25] %
     assert claims["rounds-hierfedcea"].verdict == "not reproduced"  # met by the initial model
+    # then the speed-up is measured at 0.9 x round 0: 30 / 10 = 3x >= 0.75 x 3.6
+    assert claims["speedup-vs-fedavg"].verdict == "reproduced"
+    assert "0.9 x the round-0 RMSE" in claims["speedup-vs-fedavg"].ours
     assert claims["rmse-hierfedcea"].verdict == "differs"  # 0.075 +- .002 vs 0.068 +- .003
+    for diff, verdict in [
+        ((-0.01, 0.004), "no difference measured"),
+        ((0.01, 0.02), "not reproduced"),
+    ]:
+        s = _summaries((-0.002, 0.003), 0.066, 0.064, (-3.0, 2.0), 50.0, diff)
+        claims = {c.key: c for c in evaluate_claims(s, paper)}
+        assert claims["hierfedcea-beats-fedavg"].verdict == verdict
+        assert claims["within-6pct-of-centralized"].verdict == "no difference measured"
