@@ -222,7 +222,8 @@ def train_current_tl_all(cfg: RunConfig) -> list[tuple[Arrays, dict[str, float]]
         return torch.cat([everything[: bounds[i]], everything[bounds[i + 1] :]])
 
     start = state_arrays(initial_model(cfg))
-    trainer = _trainer(cfg, initial_model(cfg))  # settings only: train_batched keeps the models
+    # settings only (train_batched keeps the models); delta sized for the largest set
+    trainer = _trainer(cfg, initial_model(cfg), int(bounds[-1]))
 
     def source(i: int, purpose: int) -> TorchRandom:
         return TorchRandom(_generator(cfg, i, purpose))
