@@ -21,6 +21,7 @@ from hierfedcea.clients.facility import facility_of
 from hierfedcea.clients.protocol import FACILITY_RECORD, facility_record
 from hierfedcea.config import RunConfig, from_run_config
 from hierfedcea.errors import ConfigError
+from hierfedcea.logs import configure_app_logging
 from hierfedcea.methods import method_spec
 
 __all__ = ["CLIENT_ALGORITHMS", "app", "facility_index", "job_config"]
@@ -59,6 +60,7 @@ def facility_index(context: Context) -> int:
 
 
 def _call(msg: Message, context: Context) -> tuple[Call, TieredClient]:
+    configure_app_logging()  # in every worker process (Ray unpickles this app, not client_app)
     if torch.get_num_threads() != 1:
         torch.set_num_threads(1)  # one Ray worker per core; a 36-parameter model needs no more
     config = msg.content.config_records.get("config")

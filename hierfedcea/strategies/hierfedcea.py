@@ -77,6 +77,14 @@ ReferenceFn = Callable[
 _STATE_FILE = "hierfedcea-state.npz"
 
 
+def _describe_moves(moves: Iterable[Any], show: int = 6) -> str:
+    """One line for a round's cluster moves: how many, and who went where (first few)."""
+    moves = list(moves)
+    who = ", ".join(f"{m.facility} {m.source}->{m.target}" for m in moves[:show])
+    more = f", +{len(moves) - show} more" if len(moves) > show else ""
+    return f"{len(moves)} cluster move{'s' if len(moves) != 1 else ''}: {who}{more}"
+
+
 class HierFedCEA(Strategy):
     """Hierarchical federated averaging with trust-weighted global tier and cluster tiers.
 
@@ -190,16 +198,8 @@ class HierFedCEA(Strategy):
         for outcome in report.outcomes:
             if not outcome.accepted:
                 log(WARNING, "round %d: %s", server_round, outcome.reason)
-        for move in report.moves:
-            log(
-                INFO,
-                "round %d: %s moves %s -> %s (gain %.3f)",
-                server_round,
-                move.facility,
-                move.source,
-                move.target,
-                move.gain,
-            )
+        if report.moves:
+            log(INFO, "round %d: %s", server_round, _describe_moves(report.moves))
         accepted = [contents[f] for f in report.accepted if f in contents]
         metrics = self._round_metrics(report, accepted)
         return self._snapshot(), metrics
