@@ -149,6 +149,9 @@ class MultiplexRunner:
         workers and keeps only the context that comes back last.
     progress : callable, optional
         ``f(round, max_round, jobs, seconds)`` called after each round (progress display).
+    on_replies : callable, optional
+        ``f(stage, round, received, expected)`` called while an exchange collects replies
+        (``stage`` is ``"train"`` or ``"evaluate"``): progress inside a long round.
     """
 
     def __init__(
@@ -162,6 +165,7 @@ class MultiplexRunner:
         bytes_every: int = 1,
         window: int = 1,
         progress: Callable[[int, int, Sequence[Job], float], None] | None = None,
+        on_replies: Callable[[str, int, int, int], None] | None = None,
     ) -> None:
         names = [j.name for j in jobs]
         if len(set(names)) != len(names):
@@ -176,6 +180,8 @@ class MultiplexRunner:
             raise ValueError(f"window must be >= 1. Found {window!r}")
         self.window = window
         self.progress = progress
+        self.on_replies = on_replies
+        self._stage: tuple[str, int] = ("train", 0)
         self._timing: dict[str, dict[str, float]] = {}
 
     # ------------------------------------------------------------------ exchange
@@ -240,6 +246,8 @@ class MultiplexRunner:
                 if node is not None:
                     refill.extend(take(node, 1))
             push(refill)
+            if self.on_replies is not None:
+                self.on_replies(*self._stage, len(replies), len(messages))
             if pending:
                 time.sleep(min(0.5, max(self.pull_interval, 2e-4 * len(pending))))
         if refused:
@@ -282,6 +290,7 @@ class MultiplexRunner:
             sent[job.name] = msgs
             self._timing[job.name] = {"configure_s": time.perf_counter() - t0}
         t0 = time.perf_counter()
+        self._stage = (stage, server_round)
         replies = self.exchange([m for msgs in sent.values() for m in msgs])
         exchange_s = time.perf_counter() - t0
         for timing in self._timing.values():

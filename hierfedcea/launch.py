@@ -27,6 +27,7 @@ from types import TracebackType
 from typing import TextIO
 
 from hierfedcea.config import toml_scalar
+from hierfedcea.console import relay
 from hierfedcea.errors import HierFedCEAError
 
 __all__ = [
@@ -246,23 +247,7 @@ def flwr_run(
         str(overrides),
     ]
     with _maybe_open(log_path) as log:
-        proc = subprocess.Popen(
-            command,
-            env=superlink.env,
-            cwd=str(app_dir),
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            bufsize=1,
-        )
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            if echo:
-                sys.stdout.write(line)
-                sys.stdout.flush()
-            if log is not None:
-                log.write(line)
-        return proc.wait()
+        return _relayed(command, superlink.env, cwd=str(app_dir), log=log, echo=echo)
 
 
 @contextlib.contextmanager
@@ -299,8 +284,37 @@ def main(argv: Sequence[str] | None = None) -> int:
         link = stack.enter_context(LocalSuperLink(home))
         if args[0] == "flwr":
             args[0] = console_script("flwr")
+            return _relayed(args, link.env)
         proc = subprocess.run(args, env=link.env, check=False)
         return proc.returncode
+
+
+def _relayed(
+    args: Sequence[str],
+    env: Mapping[str, str],
+    *,
+    cwd: str | None = None,
+    log: TextIO | None = None,
+    echo: bool = True,
+) -> int:
+    """Run ``args``; show its output (:func:`hierfedcea.console.relay`), copy it to ``log``."""
+    proc = subprocess.Popen(
+        list(args),
+        env=dict(env),
+        cwd=cwd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        bufsize=1,
+    )
+    assert proc.stdout is not None
+    if echo:  # a progress bar on a terminal, the lines as they are otherwise
+        relay(proc.stdout, log=log)
+    else:
+        for line in proc.stdout:
+            if log is not None:
+                log.write(line)
+    return proc.wait()
 
 
 if __name__ == "__main__":

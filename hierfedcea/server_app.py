@@ -12,18 +12,20 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
-from logging import INFO
+from logging import ERROR, INFO
 from pathlib import Path
 
 from flwr.app import ConfigRecord, Context, Message, MessageType, RecordDict
 from flwr.serverapp import Grid, ServerApp
 from flwr.supercore import log
+from flwr.superlink.grid import InMemoryGrid
 
 from hierfedcea.clients.facility import facility_of
 from hierfedcea.config import RunConfig, from_run_config, to_run_config
 from hierfedcea.engine import Job, MultiplexRunner
 from hierfedcea.errors import ConfigError
-from hierfedcea.progress import RoundPrinter
+from hierfedcea.logs import configure_app_logging
+from hierfedcea.progress import ReplyProgress, RoundPrinter
 from hierfedcea.results import JobRecorder, atomic_write_json
 from hierfedcea.strategies.records import FACILITY_RECORD, config_str
 from hierfedcea.strategies.registry import build_strategy
@@ -33,6 +35,8 @@ __all__ = ["app", "identify_nodes", "job_name", "output_root", "run_jobs"]
 app = ServerApp()
 
 _NODE_WAIT_S = 60.0
+#: In Flower's simulation every SuperNode is registered as the run starts.
+_SIMULATION_NODE_WAIT_S = 3.0
 
 
 def job_name(cfg: RunConfig) -> str:
@@ -59,11 +63,13 @@ def _wait_for_nodes(grid: Grid, expected: int, wait_s: float) -> list[int]:
         time.sleep(0.2)
         nodes = list(grid.get_node_ids())
     if len(nodes) != expected:
-        raise ConfigError(
+        message = (
             f"num-facilities is {expected} but the federation has {len(nodes)} SuperNodes; "
             f'run with --federation-config "num-supernodes={expected}" or set '
             f'--run-config "num-facilities={len(nodes)}"'
         )
+        log(ERROR, "hierfedcea: %s", message)  # one clear line before Flower's traceback
+        raise ConfigError(message)
     return nodes
 
 
@@ -128,6 +134,8 @@ def run_jobs(
                 "every job must use the run's num-facilities "
                 f"({cfg.fleet.num_facilities}). Found {job_cfg.fleet.num_facilities}"
             )
+    if isinstance(grid, InMemoryGrid):
+        node_wait_s = min(node_wait_s, _SIMULATION_NODE_WAIT_S)
     nodes = _wait_for_nodes(grid, cfg.fleet.num_facilities, node_wait_s)
     root = output_root(cfg)
     root.mkdir(parents=True, exist_ok=True)
@@ -166,6 +174,7 @@ def run_jobs(
         bytes_every=cfg.engine.bytes_every,
         window=cfg.engine.window,
         progress=printer,
+        on_replies=ReplyProgress(len(nodes), len(jobs), echo=echo),
     )
     t0 = time.perf_counter()
     runner.run()
@@ -183,4 +192,5 @@ def run_jobs(
 @app.main()
 def main(grid: Grid, context: Context) -> None:
     """Entry point of the ServerApp."""
+    configure_app_logging()
     run_jobs(grid, from_run_config(context.run_config))

@@ -213,7 +213,7 @@ def _progress_line(line: str) -> bool:
     """Our RoundPrinter's lines, not Flower's per-strategy INFO lines."""
     text = line.lstrip()
     return (
-        text.startswith(("round ", "done in "))
+        text.startswith(("round ", "preparing ", "final evaluation: "))
         or (line.startswith("    ") and ("RMSE_VPD" in line or line.rstrip().endswith(" ok")))
         or "FAILED" in line
         or "Traceback" in line
