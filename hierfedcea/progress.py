@@ -112,12 +112,6 @@ class RoundPrinter:
                 state = "FAILED" if job.failed else _metric(job)
                 self._print(f"    {job.name:<40} {state}")
 
-    def final(self, jobs: Sequence[_JobLike]) -> None:
-        """Report the end of the run."""
-        self._print(f"done in {format_seconds(time.perf_counter() - self.t0)}")
-        for job in jobs:
-            self._print(f"    {job.name:<40} {'FAILED: ' + job.failed if job.failed else 'ok'}")
-
 
 class ReplyProgress:
     """Progress inside an exchange (callable as the runner's ``on_replies`` hook).

@@ -9,7 +9,6 @@ builds one job per entry of ``jobs`` (or one job), runs them in lockstep with
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from logging import ERROR, INFO
@@ -29,6 +28,7 @@ from hierfedcea.progress import ReplyProgress, RoundPrinter
 from hierfedcea.results import JobRecorder, atomic_write_json
 from hierfedcea.strategies.records import FACILITY_RECORD, config_str
 from hierfedcea.strategies.registry import build_strategy
+from hierfedcea.summary import finish_run
 
 __all__ = ["app", "identify_nodes", "job_name", "output_root", "run_jobs"]
 
@@ -178,14 +178,13 @@ def run_jobs(
     )
     t0 = time.perf_counter()
     runner.run()
+    wall = time.perf_counter() - t0
     summary = {
         "jobs": {j.name: {"failed": j.failed, "dir": str(j.recorder.directory)} for j in jobs},
-        "wall_seconds": time.perf_counter() - t0,
+        "wall_seconds": wall,
     }
     atomic_write_json(root / "run.json", summary)
-    printer.final(jobs)
-    if echo:
-        print(json.dumps({"output_dir": str(root), **summary}, default=str), flush=True)
+    finish_run(root, [j.recorder.directory for j in jobs], wall, echo=echo)
     return root
 
 

@@ -2,9 +2,15 @@ r"""``hierfedcea-report``: docs/results.md from a run's summaries and the paper'
 
 Usage::
 
+    hierfedcea-report outputs/main                              # one run: summary.md + .png
     hierfedcea-report outputs/experiments/full                  # -> outputs/.../report/
     hierfedcea-report outputs/experiments/full --docs docs/results.md --img docs/img \\
         --results results                                      # the committed report
+
+Given the output directory of a single run (``flwr run``, ``./scripts/main.sh``,
+``hierfedcea-run``: a ``config.json`` or ``run.json`` and no ``summary/``), it writes that
+run's ``summary.md`` beside its figure ``summary.png`` (:func:`hierfedcea.summary.
+write_run_report`).
 
 It reads ``<run>/summary/*.json`` (or ``--summaries DIR``, e.g. the committed ``results/``)
 and the paper's figures (``hierfedcea/experiments/paper.json``), evaluates every claim
@@ -158,7 +164,12 @@ def _relative(path: Path, start: Path) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``hierfedcea-report``."""
     parser = argparse.ArgumentParser(prog="hierfedcea-report", description=__doc__.splitlines()[0])
-    parser.add_argument("run_dir", type=Path, nargs="?", help="a hierfedcea-experiments output dir")
+    parser.add_argument(
+        "run_dir",
+        type=Path,
+        nargs="?",
+        help="a run's output dir (one run) or a hierfedcea-experiments output dir",
+    )
     parser.add_argument("--summaries", type=Path, help="read summaries from here instead")
     parser.add_argument("--docs", type=Path, help="write the Markdown here (e.g. docs/results.md)")
     parser.add_argument("--img", type=Path, help="write the PNGs here (e.g. docs/img)")
@@ -166,6 +177,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.summaries is None and args.run_dir is None:
         parser.error("give a run directory or --summaries")
+    if args.summaries is None and not (args.run_dir / "summary").is_dir():
+        from hierfedcea.summary import is_run_dir, write_run_report
+
+        if is_run_dir(args.run_dir):
+            print(json.dumps({"report": str(write_run_report(args.run_dir))}))
+            return 0
     summary_dir = args.summaries or args.run_dir / "summary"
     path = write_report(summary_dir, docs=args.docs, img_dir=args.img, results_dir=args.results)
     print(json.dumps({"report": str(path)}))
