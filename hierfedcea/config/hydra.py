@@ -4,17 +4,31 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, TypeVar
 
 from hierfedcea.config.run import RunConfig, coerce, field_types
 from hierfedcea.config.sections import FEDERATED_STRATEGIES, require
 from hierfedcea.errors import ConfigError
 
-__all__ = ["HydraConfig", "LaunchConfig", "from_hydra", "register_hydra_configs"]
+__all__ = [
+    "HydraConfig",
+    "LaunchConfig",
+    "from_hydra",
+    "register_hydra_configs",
+    "run_config_groups",
+    "run_dir_name",
+]
 
 T = TypeVar("T")
+
+#: ``conf/`` of the repository (``hierfedcea-run``'s config directory).
+CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
+
+#: Groups of ``conf/`` that belong to ``hierfedcea-experiments``, not ``hierfedcea-run``.
+EXPERIMENTS_GROUPS = ("experiment",)
 
 
 @dataclass(frozen=True)
@@ -73,8 +87,52 @@ class HydraConfig(RunConfig):
     launch: LaunchConfig = field(default_factory=LaunchConfig)
 
 
+def run_dir_name(
+    strategy: str, seed: int, strategies: Sequence[str] = (), seeds: Sequence[int] = ()
+) -> str:
+    """A run's directory name: ``<strategy>-seed<seed>``, or what a multiplexed run crosses.
+
+    ``hierfedcea-run launch.multiplex_strategies=[fedavg,hierfedcea] launch.multiplex_seeds=
+    [0,1,2]`` is ``fedavg+hierfedcea-seeds0-2`` (6 jobs), not the name of one of its jobs.
+    """
+    names = list(strategies) or [strategy]
+    values = sorted(int(s) for s in seeds) or [int(seed)]
+    if len(values) == 1:
+        seed_part = f"seed{values[0]}"
+    elif values == list(range(values[0], values[-1] + 1)):
+        seed_part = f"seeds{values[0]}-{values[-1]}"
+    else:
+        seed_part = "seeds" + "_".join(str(v) for v in values)
+    return f"{'+'.join(names)}-{seed_part}"
+
+
+def run_config_groups(conf_dir: Path = CONF_DIR) -> str:
+    """``group: option, ...`` lines of ``hierfedcea-run``'s config groups (for its --help)."""
+    lines = []
+    for group in sorted(p for p in Path(conf_dir).iterdir() if p.is_dir()):
+        if group.name in EXPERIMENTS_GROUPS:
+            continue
+        options = sorted(p.stem for p in group.glob("*.yaml"))
+        if options:
+            lines.append(f"{group.name}: {', '.join(options)}")
+    return "\n".join(lines)
+
+
+def _register_resolvers() -> None:
+    from omegaconf import OmegaConf
+
+    OmegaConf.register_new_resolver(
+        "hfc_run_name",
+        lambda strategy, seed, strategies, seeds: run_dir_name(
+            str(strategy), int(seed), list(strategies or ()), list(seeds or ())
+        ),
+        replace=True,
+    )
+    OmegaConf.register_new_resolver("hfc_run_groups", run_config_groups, replace=True)
+
+
 def register_hydra_configs() -> None:
-    """Register the structured schema ``hydra_schema`` with Hydra's ConfigStore.
+    """Register the structured schema ``hydra_schema`` (and conf/config.yaml's resolvers).
 
     The dataclasses are frozen, which OmegaConf turns into read-only nodes that Hydra could
     not merge config groups into; the registered node keeps the schema's types (every
@@ -96,6 +154,7 @@ def register_hydra_configs() -> None:
     node = OmegaConf.structured(HydraConfig)
     writable(node)
     ConfigStore.instance().store(name="hydra_schema", node=node)
+    _register_resolvers()
 
 
 def from_hydra(cfg: Any) -> tuple[RunConfig, LaunchConfig]:
