@@ -182,7 +182,11 @@ def _multi(jobs: Sequence[JobOutcome], wall_seconds: float) -> list[str]:
 def summary_lines(
     jobs: Sequence[JobOutcome], *, root: Path, wall_seconds: float, figures: Sequence[Path]
 ) -> list[str]:
-    """The summary of a run of ``jobs`` whose outputs are under ``root``."""
+    """The summary of a run of ``jobs`` whose outputs are under ``root``.
+
+    ``figures`` are the figures written; with several jobs and none written the last line
+    says how to draw them.
+    """
     if not jobs:
         return [HEADER, "no jobs", f"outputs    {root}"]
     if len(jobs) == 1:
@@ -193,6 +197,8 @@ def summary_lines(
         where = f"figure     {figures[0]}"
     elif figures:
         where = f"figures    {root}/<job>/{FIGURE_NAME} ({len(figures)})"
+    elif len(jobs) > 1:
+        where = f"figures    hierfedcea-report {root} draws one per job"
     else:
         where = "figure     not written"
     return [HEADER, *body, f"outputs    {root}", where]
@@ -264,8 +270,14 @@ def finish_run(
     *,
     echo: bool = True,
     stream: Any = None,
+    max_figures: int = MAX_JOB_LINES,
 ) -> list[str]:
-    """Write each job's figure and print the run's summary (last); return its lines."""
+    """Write each job's figure and print the run's summary (last); return its lines.
+
+    A run of more than ``max_figures`` jobs (the experiments multiplex up to 64) gets no
+    figures here (each costs ~0.5 s of the run's machine); ``hierfedcea-report`` draws them.
+    """
+    draw = len(directories) <= max_figures
     jobs: list[JobOutcome] = []
     figures: list[Path] = []
     notes: list[str] = []
@@ -276,6 +288,8 @@ def finish_run(
             notes.append(f"cannot read {directory}: {err}")
             continue
         jobs.append(job)
+        if not draw:
+            continue
         try:
             figures.append(write_figure(job))
         except Exception as err:  # a plotting failure must not hide the results

@@ -29,6 +29,7 @@ from hierfedcea.server_app import run_jobs
 from hierfedcea.summary import (
     HEADER,
     REPRODUCIBLE_NOISE_NOTE,
+    finish_run,
     reproducible_noise,
     summary_lines,
 )
@@ -174,3 +175,11 @@ def test_no_dp_run_says_so_and_prints_no_epsilon(one_job):
     text = "\n".join(lines)
     assert "no differential privacy" in text
     assert REPRODUCIBLE_NOISE_NOTE not in text
+
+
+def test_a_run_of_many_jobs_leaves_the_figures_to_hierfedcea_report(one_job):
+    out, _ = one_job
+    before = (out / "summary.png").stat().st_mtime_ns
+    lines = finish_run(out, [out, out], 1.0, echo=False, max_figures=1)
+    assert lines[-1] == f"figures    hierfedcea-report {out} draws one per job"
+    assert (out / "summary.png").stat().st_mtime_ns == before
