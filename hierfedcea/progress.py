@@ -194,9 +194,10 @@ class ReplyProgress:
             due = (changed and (done or since >= self.every)) or since >= self.heartbeat
         if not due:
             return
+        first_line = self._last is None
         self._last, self._last_count = now, received
         text = f"{self.label(stage, server_round, received, expected)} ({format_seconds(elapsed)})"
-        if received == 0 and stage == "train" and server_round == self._first_train:
+        if first_line and stage == "train" and server_round == self._first_train:
             text += ": each facility simulates its data, a worker's first compiles the simulator"
         self.lines.append(text)
         if self.echo:

@@ -53,7 +53,11 @@ def test_reply_progress_is_silent_for_short_exchanges_and_names_long_ones():
     clock.now = 12.0
     progress("train", 1, 30, 30)
     lines = out.getvalue().splitlines()
-    assert lines == ["preparing 30 facilities: 12/30 (6s)", "preparing 30 facilities: 30/30 (12s)"]
+    assert lines == [
+        "preparing 30 facilities: 12/30 (6s): each facility simulates its data, "
+        "a worker's first compiles the simulator",
+        "preparing 30 facilities: 30/30 (12s)",
+    ]
     # a later round that takes 1 s prints nothing; the final evaluation counts facilities
     progress("train", 2, 0, 30)
     clock.now = 13.0
@@ -79,7 +83,7 @@ def test_reply_progress_of_several_jobs_counts_replies():
     progress("train", 1, 0, 1050)
     clock.now = 6.0
     progress("train", 1, 400, 1050)
-    assert out.getvalue() == "preparing 30 facilities: 400/1050 replies of 35 jobs (6s)\n"
+    assert out.getvalue().startswith("preparing 30 facilities: 400/1050 replies of 35 jobs (6s): ")
 
 
 def test_relay_passes_lines_through_when_not_a_terminal():
