@@ -39,6 +39,14 @@ def _rounds_panel(ax: Any, job: JobOutcome) -> None:
     ax.plot(x, s.mean, color="C0", lw=2.0, label="fleet mean")
     ax.plot(x, s.median, color="C2", lw=1.2, label="median facility")
     ax.plot(x, s.worst, color="C3", lw=1.2, ls="--", label="worst facility")
+    finite = [v for v in (*s.median, *s.worst) if math.isfinite(v) and v > 0]
+    if finite and max(finite) > 5 * min(finite):  # one bad facility would flatten the others
+        from matplotlib.ticker import FormatStrFormatter, LogLocator, NullFormatter
+
+        ax.set_yscale("log")
+        ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+        ax.yaxis.set_major_formatter(FormatStrFormatter("%.2g"))
+        ax.yaxis.set_minor_formatter(NullFormatter())
     hours = job.cfg.eval.round_hours
     ax.set_title(f"per-round evaluation ({hours:g} h window)", fontsize=9)
     _style(ax, "model round (aggregations)", "RMSE of VPD (kPa)")
