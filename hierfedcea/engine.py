@@ -154,6 +154,10 @@ class MultiplexRunner:
         With several jobs, send each node one message per round carrying all the jobs'
         messages (:mod:`hierfedcea.bundle`; the ClientApp must understand bundles, as this
         project's does) instead of one message per job.
+    on_replies : callable, optional
+        ``f(stage, round, received, expected)`` called while an exchange collects replies
+        (``stage`` is ``"prepare"``, ``"train"`` or ``"evaluate"``): progress inside a long
+        exchange.
     """
 
     def __init__(
@@ -168,6 +172,7 @@ class MultiplexRunner:
         window: int = 1,
         progress: Callable[[int, int, Sequence[Job], float], None] | None = None,
         bundle: bool = False,
+        on_replies: Callable[[str, int, int, int], None] | None = None,
     ) -> None:
         names = [j.name for j in jobs]
         if len(set(names)) != len(names):
@@ -183,11 +188,18 @@ class MultiplexRunner:
         self.window = window
         self.progress = progress
         self.bundle = bundle
+        self.on_replies = on_replies
+        self._stage: tuple[str, int] = ("train", 0)
         self._timing: dict[str, dict[str, float]] = {}
 
     # ------------------------------------------------------------------ exchange
-    def exchange(self, messages: Sequence[Message]) -> dict[str, Message]:
+    def exchange(
+        self, messages: Sequence[Message], stage: tuple[str, int] | None = None
+    ) -> dict[str, Message]:
         """Push ``messages`` and pull replies until all arrive or none comes for the timeout.
+
+        ``stage`` (``(name, round)``, e.g. ``("prepare", 0)``) is what :attr:`on_replies`
+        is told the exchange is; by default the stage of the round being run.
 
         Messages are pushed in a window of at most :attr:`window` outstanding per node: the
         next one for a node goes out when its previous reply arrives. Flower's simulation
@@ -206,6 +218,8 @@ class MultiplexRunner:
         dict
             ``{sent message id: reply}`` for the replies that arrived.
         """
+        if stage is not None:
+            self._stage = stage
         queues: dict[int, deque[Message]] = {}
         for m in messages:
             queues.setdefault(m.metadata.dst_node_id, deque()).append(m)
@@ -247,6 +261,8 @@ class MultiplexRunner:
                 if node is not None:
                     refill.extend(take(node, 1))
             push(refill)
+            if self.on_replies is not None:
+                self.on_replies(*self._stage, len(replies), len(messages))
             if pending:
                 time.sleep(min(0.5, max(self.pull_interval, 2e-4 * len(pending))))
         if refused:
@@ -289,6 +305,7 @@ class MultiplexRunner:
             sent[job.name] = msgs
             self._timing[job.name] = {"configure_s": time.perf_counter() - t0}
         t0 = time.perf_counter()
+        self._stage = (stage, server_round)
         if self.bundle and len(sent) > 1:
             by_job = self._exchange_bundled(jobs, sent)
         else:

@@ -9,31 +9,35 @@ builds one job per entry of ``jobs`` (or one job), runs them in lockstep with
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
-from logging import INFO
+from logging import ERROR, INFO
 from pathlib import Path
 
 from flwr.app import ConfigRecord, Context, Message, MessageType, RecordDict
 from flwr.serverapp import Grid, ServerApp
 from flwr.supercore import log
+from flwr.superlink.grid import InMemoryGrid
 
 from hierfedcea.clients.facility import facility_of
 from hierfedcea.config import RunConfig, from_run_config, to_run_config
 from hierfedcea.engine import Job, MultiplexRunner
 from hierfedcea.errors import ConfigError
+from hierfedcea.logs import configure_app_logging
 from hierfedcea.prepare import prepare_facilities
-from hierfedcea.progress import RoundPrinter
+from hierfedcea.progress import ReplyProgress, RoundPrinter
 from hierfedcea.results import JobRecorder, atomic_write_json
 from hierfedcea.strategies.records import FACILITY_RECORD, config_str
 from hierfedcea.strategies.registry import build_strategy
+from hierfedcea.summary import finish_run
 
 __all__ = ["app", "identify_nodes", "job_name", "output_root", "run_jobs"]
 
 app = ServerApp()
 
 _NODE_WAIT_S = 60.0
+#: In Flower's simulation every SuperNode is registered as the run starts.
+_SIMULATION_NODE_WAIT_S = 3.0
 
 
 def job_name(cfg: RunConfig) -> str:
@@ -60,11 +64,13 @@ def _wait_for_nodes(grid: Grid, expected: int, wait_s: float) -> list[int]:
         time.sleep(0.2)
         nodes = list(grid.get_node_ids())
     if len(nodes) != expected:
-        raise ConfigError(
+        message = (
             f"num-facilities is {expected} but the federation has {len(nodes)} SuperNodes; "
             f'run with --federation-config "num-supernodes={expected}" or set '
             f'--run-config "num-facilities={len(nodes)}"'
         )
+        log(ERROR, "hierfedcea: %s", message)  # one clear line before Flower's traceback
+        raise ConfigError(message)
     return nodes
 
 
@@ -129,6 +135,8 @@ def run_jobs(
                 "every job must use the run's num-facilities "
                 f"({cfg.fleet.num_facilities}). Found {job_cfg.fleet.num_facilities}"
             )
+    if isinstance(grid, InMemoryGrid):
+        node_wait_s = min(node_wait_s, _SIMULATION_NODE_WAIT_S)
     nodes = _wait_for_nodes(grid, cfg.fleet.num_facilities, node_wait_s)
     root = output_root(cfg)
     root.mkdir(parents=True, exist_ok=True)
@@ -168,23 +176,26 @@ def run_jobs(
         window=cfg.engine.window,
         progress=printer,
         bundle=cfg.engine.bundle,
+        on_replies=ReplyProgress(len(nodes), len(jobs), echo=echo),
     )
-    prepare_s, _ = prepare_facilities(grid, nodes, len(jobs), cfg.engine.round_timeout)
+    prepare_s, _ = prepare_facilities(
+        lambda msgs: runner.exchange(msgs, stage=("prepare", 0)), nodes, len(jobs)
+    )
     t0 = time.perf_counter()
     runner.run()
+    wall = time.perf_counter() - t0
     summary = {
         "jobs": {j.name: {"failed": j.failed, "dir": str(j.recorder.directory)} for j in jobs},
-        "wall_seconds": time.perf_counter() - t0,
+        "wall_seconds": wall,
         "prepare_s": prepare_s,
     }
     atomic_write_json(root / "run.json", summary)
-    printer.final(jobs)
-    if echo:
-        print(json.dumps({"output_dir": str(root), **summary}, default=str), flush=True)
+    finish_run(root, [j.recorder.directory for j in jobs], prepare_s + wall, echo=echo)
     return root
 
 
 @app.main()
 def main(grid: Grid, context: Context) -> None:
     """Entry point of the ServerApp."""
+    configure_app_logging()
     run_jobs(grid, from_run_config(context.run_config))

@@ -23,6 +23,7 @@ from hierfedcea.clients.facility import evaluate_policy, facility_data, facility
 from hierfedcea.clients.protocol import FACILITY_RECORD, facility_record
 from hierfedcea.config import RunConfig, from_run_config
 from hierfedcea.errors import ConfigError
+from hierfedcea.logs import configure_app_logging
 from hierfedcea.methods import method_spec
 from hierfedcea.sim import default_policy
 
@@ -80,6 +81,7 @@ def prepare_facility(
 
 
 def _call(msg: Message, context: Context) -> tuple[Call, TieredClient]:
+    configure_app_logging()  # in every worker process (Ray unpickles this app, not client_app)
     if torch.get_num_threads() != 1:
         torch.set_num_threads(1)  # one Ray worker per core; a 36-parameter model needs no more
     config = msg.content.config_records.get("config")

@@ -2,13 +2,19 @@ r"""``hierfedcea-report``: docs/results.md from a run's summaries and the paper'
 
 Usage::
 
+    hierfedcea-report outputs/main                              # one run: summary.md + .png
     hierfedcea-report outputs/experiments/full                  # -> outputs/.../report/
     hierfedcea-report outputs/experiments/full --docs docs/results.md --img docs/img \\
         --results results                                      # the committed report
 
-It reads ``<run>/summary/`` (one directory per protocol, or the summaries directly for a run
-without protocols; or ``--summaries DIR``, e.g. the committed ``results/``) and the paper's
-figures (``hierfedcea/experiments/paper.json``), evaluates every claim per protocol
+Given the output directory of a single run (``flwr run``, ``./scripts/main.sh``,
+``hierfedcea-run``: a ``config.json`` or ``run.json`` and no ``summary/``), it writes that
+run's ``summary.md`` beside its figure ``summary.png`` (:func:`hierfedcea.summary.
+write_run_report`).
+
+Otherwise it reads ``<run>/summary/`` (one directory per protocol, or the summaries
+directly for a run without protocols; or ``--summaries DIR``, e.g. the committed
+``results/``) and the paper's figures (``hierfedcea/experiments/paper.json``), evaluates every claim per protocol
 (:mod:`~hierfedcea.experiments.report.claims`), draws the figures and writes the Markdown,
 the protocols side by side in every table.  Every number of ours in the report comes from
 the summaries; none is typed in.  With one protocol the report reads as a one-protocol
@@ -213,7 +219,12 @@ def _relative(path: Path, start: Path) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``hierfedcea-report``."""
     parser = argparse.ArgumentParser(prog="hierfedcea-report", description=__doc__.splitlines()[0])
-    parser.add_argument("run_dir", type=Path, nargs="?", help="a hierfedcea-experiments output dir")
+    parser.add_argument(
+        "run_dir",
+        type=Path,
+        nargs="?",
+        help="a run's output dir (one run) or a hierfedcea-experiments output dir",
+    )
     parser.add_argument("--summaries", type=Path, help="read summaries from here instead")
     parser.add_argument("--docs", type=Path, help="write the Markdown here (e.g. docs/results.md)")
     parser.add_argument("--img", type=Path, help="write the PNGs here (e.g. docs/img)")
@@ -221,6 +232,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.summaries is None and args.run_dir is None:
         parser.error("give a run directory or --summaries")
+    if args.summaries is None and not (args.run_dir / "summary").is_dir():
+        from hierfedcea.summary import is_run_dir, write_run_report
+
+        if is_run_dir(args.run_dir):
+            print(json.dumps({"report": str(write_run_report(args.run_dir))}))
+            return 0
     summary_dir = args.summaries or args.run_dir / "summary"
     path = write_report(summary_dir, docs=args.docs, img_dir=args.img, results_dir=args.results)
     print(json.dumps({"report": str(path)}))
