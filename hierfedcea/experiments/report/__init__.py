@@ -14,11 +14,11 @@ write_run_report`).
 
 Otherwise it reads ``<run>/summary/`` (one directory per protocol, or the summaries
 directly for a run without protocols; or ``--summaries DIR``, e.g. the committed
-``results/``) and the paper's figures (``hierfedcea/experiments/paper.json``), evaluates every claim per protocol
-(:mod:`~hierfedcea.experiments.report.claims`), draws the figures and writes the Markdown,
-the protocols side by side in every table.  Every number of ours in the report comes from
-the summaries; none is typed in.  With one protocol the report reads as a one-protocol
-report.
+``results/``) and the paper's figures (``hierfedcea/experiments/paper.json``), evaluates
+every claim per protocol (:mod:`~hierfedcea.experiments.report.claims`), draws the figures
+and writes the Markdown, the protocols side by side in every table.  Every number of ours
+in the report comes from the summaries; none is typed in.  With one protocol the report
+reads as a one-protocol report.
 """
 
 from __future__ import annotations
