@@ -27,6 +27,7 @@ from flwr.serverapp import Grid
 from flwr.serverapp.strategy import Strategy
 from flwr.supercore import log
 
+from hierfedcea.bundle import bundle_messages, split_reply
 from hierfedcea.results import JobRecorder, fleet_summary
 from hierfedcea.strategies.records import config_str, content_bytes, metrics_to_dict
 
@@ -177,6 +178,14 @@ class MultiplexRunner:
         workers and keeps only the context that comes back last.
     progress : callable, optional
         ``f(round, max_round, jobs, seconds)`` called after each round (progress display).
+    bundle : bool
+        With several jobs, send each node one message per round carrying all the jobs'
+        messages (:mod:`hierfedcea.bundle`; the ClientApp must understand bundles, as this
+        project's does) instead of one message per job.
+    on_replies : callable, optional
+        ``f(stage, round, received, expected)`` called while an exchange collects replies
+        (``stage`` is ``"prepare"``, ``"train"`` or ``"evaluate"``): progress inside a long
+        exchange.
     """
 
     def __init__(
@@ -190,6 +199,8 @@ class MultiplexRunner:
         bytes_every: int = 1,
         window: int = 1,
         progress: Callable[[int, int, Sequence[Job], float], None] | None = None,
+        bundle: bool = False,
+        on_replies: Callable[[str, int, int, int], None] | None = None,
     ) -> None:
         names = [j.name for j in jobs]
         if len(set(names)) != len(names):
@@ -204,11 +215,19 @@ class MultiplexRunner:
             raise ValueError(f"window must be >= 1. Found {window!r}")
         self.window = window
         self.progress = progress
+        self.bundle = bundle
+        self.on_replies = on_replies
+        self._stage: tuple[str, int] = ("train", 0)
         self._timing: dict[str, dict[str, float]] = {}
 
     # ------------------------------------------------------------------ exchange
-    def exchange(self, messages: Sequence[Message]) -> dict[str, Message]:
+    def exchange(
+        self, messages: Sequence[Message], stage: tuple[str, int] | None = None
+    ) -> dict[str, Message]:
         """Push ``messages`` and pull replies until all arrive or none comes for the timeout.
+
+        ``stage`` (``(name, round)``, e.g. ``("prepare", 0)``) is what :attr:`on_replies`
+        is told the exchange is; by default the stage of the round being run.
 
         Messages are pushed in a window of at most :attr:`window` outstanding per node: the
         next one for a node goes out when its previous reply arrives. Flower's simulation
@@ -227,6 +246,8 @@ class MultiplexRunner:
         dict
             ``{sent message id: reply}`` for the replies that arrived.
         """
+        if stage is not None:
+            self._stage = stage
         queues: dict[int, deque[Message]] = {}
         for m in messages:
             queues.setdefault(m.metadata.dst_node_id, deque()).append(m)
@@ -268,6 +289,8 @@ class MultiplexRunner:
                 if node is not None:
                     refill.extend(take(node, 1))
             push(refill)
+            if self.on_replies is not None:
+                self.on_replies(*self._stage, len(replies), len(messages))
             if pending:
                 time.sleep(min(0.5, max(self.pull_interval, 2e-4 * len(pending))))
         if refused:
@@ -310,15 +333,37 @@ class MultiplexRunner:
             sent[job.name] = msgs
             self._timing[job.name] = {"configure_s": time.perf_counter() - t0}
         t0 = time.perf_counter()
-        replies = self.exchange([m for msgs in sent.values() for m in msgs])
+        self._stage = (stage, server_round)
+        if self.bundle and len(sent) > 1:
+            by_job = self._exchange_bundled(jobs, sent)
+        else:
+            replies = self.exchange([m for msgs in sent.values() for m in msgs])
+            by_job = {
+                name: [
+                    replies[m.metadata.message_id] for m in msgs if m.metadata.message_id in replies
+                ]
+                for name, msgs in sent.items()
+            }
         exchange_s = time.perf_counter() - t0
         for timing in self._timing.values():
             timing["exchange_s"] = exchange_s
-        by_job = {
-            name: [replies[m.metadata.message_id] for m in msgs if m.metadata.message_id in replies]
-            for name, msgs in sent.items()
-        }
         return sent, by_job
+
+    def _exchange_bundled(
+        self, jobs: Sequence[Job], sent: dict[str, list[Message]]
+    ) -> dict[str, list[Message]]:
+        """Exchange one bundle per node (:mod:`hierfedcea.bundle`); split replies by job."""
+        index = {j.name: j.index for j in jobs}
+        name_of = {j.index: j.name for j in jobs}
+        bundles = bundle_messages([(index[n], m) for n, msgs in sent.items() for m in msgs])
+        replies = self.exchange([b.message for b in bundles])
+        by_job: dict[str, list[Message]] = {name: [] for name in sent}
+        for b in bundles:
+            reply = replies.get(b.message.metadata.message_id)
+            if reply is not None:
+                for job, part in split_reply(b, reply).items():
+                    by_job[name_of[job]].append(part)
+        return by_job
 
     # ------------------------------------------------------------------ rounds
     def run(self) -> None:

@@ -50,10 +50,10 @@ from hierfedcea.privacy.config import PrivacyConfig
 from hierfedcea.privacy.ledger import PrivacyLedger
 from hierfedcea.strategies.records import arrays_to_record, record_to_arrays
 from hierfedcea.strategies.registry import initial_model
-from hierfedcea.tiers import SHARED_TIERS, Tier, TierMap, record_key
+from hierfedcea.tiers import SHARED_TIERS, Tier, TierMap, parse_record_key, record_key
 from hierfedcea.training import LocalTrainer, LocalTrainResult
 
-__all__ = ["Call", "TieredClient", "local_data", "trainer_for"]
+__all__ = ["Call", "TieredClient", "TrainRound", "local_data", "prepare_plan", "trainer_for"]
 
 _LOG = logging.getLogger(__name__)
 
@@ -140,12 +140,54 @@ def planning_examples(call: Call) -> int:
     Its sampling rate q = B / n only falls as its data grows, so noise calibrated at the
     first round's q is conservative for every later round (the ledger records the real q).
     """
-    cs = call.cfg.coldstart
-    if call.index == cs.facility:
-        return facility_data(
-            call.cfg, call.index, min(cs.days_per_round, call.cfg.fleet.data_days)
-        ).num_train
-    return facility_data(call.cfg, call.index).num_train
+    return _planning_examples(call.cfg, call.index)
+
+
+def _planning_examples(cfg: RunConfig, index: int) -> int:
+    cs = cfg.coldstart
+    if index == cs.facility:
+        return facility_data(cfg, index, min(cs.days_per_round, cfg.fleet.data_days)).num_train
+    return facility_data(cfg, index).num_train
+
+
+def prepare_plan(cfg: RunConfig, index: int, steps: int | None = None) -> None:
+    """Calibrate (and memoise in this process) the privacy plan facility ``index`` trains with.
+
+    The run's preparation phase calls it so that round 1 does not wait for the noise
+    calibration (dp-accounting; seconds per privacy setting and worker).  ``steps``: the
+    private steps a round of the job's method takes (:meth:`TieredClient.private_steps`;
+    default E).
+    """
+    steps = cfg.training.local_steps if steps is None else steps
+    _plan(cfg, tier_map_for(cfg), _planning_examples(cfg, index), steps)
+
+
+@dataclass
+class TrainRound:
+    """A TRAIN message between :meth:`TieredClient.begin_train` and ``finish_train``.
+
+    Attributes
+    ----------
+    call : Call
+        The message.
+    t0 : float
+        When handling began (``time.perf_counter``).
+    fs : FacilityState
+        The job's facility state (updated by ``finish_train``).
+    received : dict
+        The received shared-tier parameters by name.
+    start : dict
+        The model the local round starts from (received tiers + the local tier).
+    metrics : dict
+        The reply's metrics so far (the per-round evaluation).
+    """
+
+    call: Call
+    t0: float
+    fs: FacilityState
+    received: Arrays
+    start: Arrays
+    metrics: dict[str, float]
 
 
 # ---------------------------------------------------------------------------- shared caches
@@ -157,8 +199,10 @@ def _initial_arrays(seed: int) -> dict[str, NDArray[np.float32]]:
 
 def _plan(cfg: RunConfig, tier_map: TierMap, num_examples: int, steps: int) -> PrivacyPlan | None:
     """The facility's privacy plan for ``steps`` private steps a round (shared across jobs)."""
-    if method_spec(cfg.strategy.name).tier_map == "local" or cfg.privacy.mode == "none":
-        return None  # Local-Only releases nothing, so there is nothing to protect
+    local_only = method_spec(cfg.strategy.name).tier_map == "local"
+    if cfg.privacy.mode == "none" or (local_only and not cfg.privacy.clip_only):
+        return None  # Local-Only releases nothing, so there is nothing to protect (its
+        # clip-only control clips, so that every method's clip-only row is comparable)
     return _calibrated(
         cfg.privacy,
         tier_map.tiers_present,
@@ -205,6 +249,11 @@ def _attackers(num_facilities: int, fraction: float, seed: int) -> frozenset[int
     count = round(fraction * num_facilities)
     rng = np.random.default_rng([seed, 0xBAD])
     return frozenset(int(i) for i in rng.permutation(num_facilities)[:count])
+
+
+def _tier_of_key(key: str) -> str:
+    """The tier name of an exchanged record key (``"global/fc1.weight"`` -> ``"global"``)."""
+    return parse_record_key(key)[0].value
 
 
 # ---------------------------------------------------------------------------- tiered
@@ -259,10 +308,17 @@ class TieredClient:
 
     def train(self, call: Call) -> RecordDict:
         """Handle a TRAIN message."""
+        begun = self.begin_train(call)
+        trainer = self.trainer(call)
+        trainer.load(begun.start)
+        result, extra_records = self.local_round(call, trainer, begun.fs, begun.received)
+        return self.finish_train(begun, result, state_arrays(trainer.model), extra_records)
+
+    def begin_train(self, call: Call) -> TrainRound:
+        """A TRAIN message up to the local round: state, received tiers, per-round evaluation."""
         t0 = time.perf_counter()
         fs = load_state(call.context, call.job)
         received = received_parameters(call.msg.content.array_records["arrays"])
-        data = local_data(call)
         metrics: dict[str, float] = {}
         if call.cfg.eval.round_hours > 0:
             deployed = self.deployed(call, fs, received)
@@ -275,19 +331,37 @@ class TieredClient:
                 final=False,
             )
             metrics.update({f"eval.{k}": evals[k] for k in ROUND_METRICS if k in evals})
-        trainer = self.trainer(call)
-        trainer.load(self._full(call, fs, received))
-        result, extra_records = self.local_round(call, trainer, fs, received)
-        new = state_arrays(trainer.model)
-        tier_map = call.tier_map
-        fs.local = {n: new[n] for n in tier_map.names(Tier.LOCAL)}
+        return TrainRound(call, t0, fs, received, self._full(call, fs, received), metrics)
+
+    def finish_train(
+        self,
+        begun: TrainRound,
+        result: LocalTrainResult,
+        new: Mapping[str, NDArray[Any]],
+        extra_records: Mapping[str, ArrayRecord] | None = None,
+        elapsed: float | None = None,
+    ) -> RecordDict:
+        """A TRAIN message after the local round: keep the local tier and ledger, reply.
+
+        ``elapsed`` (s): the job's time before this call when its local round ran batched
+        with other jobs (``client-seconds`` is then that plus this call's time); None: the
+        time since :meth:`begin_train`.  Like every monitoring metric, it goes to the
+        facility's store and leaves only with ``privacy.send-metrics=true``.
+        """
+        t1 = time.perf_counter()
+        call, fs, metrics = begun.call, begun.fs, begun.metrics
+        fs.local = {n: np.asarray(new[n]) for n in call.tier_map.names(Tier.LOCAL)}
         fs.local_steps += result.steps
         fs.rounds += 1
         fs.ledger = result.ledger
         save_state(call.context, call.job, fs)
-        arrays = self._reply_arrays(call, received, new)
-        metrics.update(self._train_metrics(call, data.num_train, fs, result))
-        metrics["client-seconds"] = time.perf_counter() - t0
+        arrays = self._reply_arrays(call, begun.received, new)
+        metrics.update(self._train_metrics(call, local_data(call).num_train, fs, result))
+        metrics["client-seconds"] = (
+            time.perf_counter() - begun.t0
+            if elapsed is None
+            else elapsed + time.perf_counter() - t1
+        )
         return self._content(call, arrays, self._outgoing(call, "train", metrics), extra_records)
 
     def _outgoing(self, call: Call, kind: str, metrics: Mapping[str, float]) -> dict[str, float]:
@@ -326,7 +400,9 @@ class TieredClient:
         sent = {k: np.asarray(received[n]) for k, n in keys.items()}
         trained = {k: v for k, v in record_to_arrays(record).items() if k in sent}
         rng = np.random.default_rng([call.cfg.seed, call.index, call.server_round])
-        return arrays_to_record(corrupt_parameters(sent, trained, attack.core(), rng))
+        return arrays_to_record(
+            corrupt_parameters(sent, trained, attack.core(), rng, tier_of=_tier_of_key)
+        )
 
     def _train_metrics(
         self, call: Call, n: int, fs: FacilityState, result: LocalTrainResult

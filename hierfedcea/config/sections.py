@@ -131,6 +131,9 @@ class StrategyConfig:
         A facility first seen mid-run contributes after this many local steps.
     trust : bool
         Trust-weight tier 1 by max(0, cos(update, g_ref)) (False: plain n_k weights).
+    trust_normalize : bool
+        With trust on, rescale each tier-1 update to the norm of g_ref first (FLTrust's
+        magnitude normalisation; not in the paper, off by default).
     refine : bool
         Refine clusters by gradient similarity (False: crop-family clusters only).
     tier_map : str
@@ -148,6 +151,7 @@ class StrategyConfig:
     t_warm: int = 20
     t_warm_steps: int = 20
     trust: bool = True
+    trust_normalize: bool = False
     refine: bool = True
     tier_map: str = "paper"
     trim_beta: float = 0.2
@@ -162,6 +166,7 @@ class StrategyConfig:
             t_warm=self.t_warm,
             t_warm_steps=self.t_warm_steps,
             trust=self.trust,
+            trust_normalize=self.trust_normalize,
             refine=self.refine,
             proximal_mu=proximal_mu,
         )
@@ -259,12 +264,16 @@ class AttackConfig:
         Multiplier of the ``scale`` attack.
     std : float
         Standard deviation of the ``gaussian`` attack, in parameter units.
+    tiers : str
+        Which shared tiers the attackers corrupt: ``shared`` (all they send), ``global``
+        (tier 1 only) or ``cluster`` (tier 2 only) (:data:`hierfedcea.core.ATTACK_TIERS`).
     """
 
     kind: str = "none"
     fraction: float = 0.0
     factor: float = 10.0
     std: float = 1.0
+    tiers: str = "shared"
 
     def __post_init__(self) -> None:
         self.core()  # the core validates kind, factor and std
@@ -275,7 +284,7 @@ class AttackConfig:
 
     def core(self) -> CoreAttack:
         """The core's description of the corruption."""
-        return CoreAttack(kind=self.kind, factor=self.factor, std=self.std)
+        return CoreAttack(kind=self.kind, factor=self.factor, std=self.std, tiers=self.tiers)
 
 
 @dataclass(frozen=True)
@@ -301,6 +310,12 @@ class EngineConfig:
         comes back last, so two messages of one facility in flight at once lose one job's
         state update (local tier, privacy ledger). Only a grid that runs a node's messages
         one after the other (a deployed SuperNode) can use more.
+    bundle : bool
+        With several jobs, one message per facility per round carries every job's message
+        (and one reply all the jobs' replies), so Flower's per-message cost is paid once per
+        facility, and the facility trains the jobs in one batched call. Results equal the
+        one-message-per-job path (False); with one message per facility in flight, no
+        ``context`` race either, whatever ``window``.
     """
 
     pull_interval: float = 0.01
@@ -308,6 +323,7 @@ class EngineConfig:
     checkpoint_every: int = 10
     bytes_every: int = 10
     window: int = 1
+    bundle: bool = True
 
     def __post_init__(self) -> None:
         require(self.pull_interval > 0, f"pull_interval must be > 0. Found {self.pull_interval!r}")

@@ -275,9 +275,22 @@ class PrivacyConfig:
             out.append(REPRODUCIBLE_NOISE_WARNING)
         if self.send_metrics and self.enabled:
             out.append(SEND_METRICS_WARNING)
-        if self.mode == "clip-only":
+        if self.clip_only:
             out.append("clip-only: per-example clipping without noise is not private")
         return tuple(out)
+
+    @property
+    def clip_only(self) -> bool:
+        """Whether this is a clip-only control: per-example clipping, no noise at all.
+
+        The ``"clip-only"`` mode, or record-level DP-SGD (``"sample"``) with every noise
+        multiplier 0 (the same clipping and sampling; epsilon infinite).  Methods that add no
+        noise otherwise (Local-Only, the pooled baselines) clip in this control too.
+        """
+        if self.mode == "clip-only":
+            return True
+        noise = (self.noise_global, self.noise_cluster, self.noise_local)
+        return self.mode == "sample" and all(z == 0.0 for z in noise)
 
     def check_delta(self, num_units: int) -> None:
         """Refuse a delta that is not below ``1 / num_units``.

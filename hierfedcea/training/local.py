@@ -263,6 +263,67 @@ class LocalTrainer:
             On bad data, a ledger of another plan or a closed one, or a seeded generator for
             a DP setting that did not opt into reproducible noise.
         """
+        x, y, ledger = self.open_round(X, Y, steps=steps, ledger=ledger, server_round=server_round)
+        n = int(x.shape[0])
+        source = self.random_source(generator)
+        gen = generator if generator is not None else getattr(source, "generator", None)
+        q = min(1.0, self.batch_size / n)
+        divisor = q * n
+        ref = self.reference(prox_ref)
+        loss_total = torch.zeros((), dtype=x.dtype)
+        sizes: list[int] = []
+        for _ in range(steps):
+            idx = self._batch(source, gen, n, q)
+            losses = self.step(x.index_select(0, idx), y.index_select(0, idx), source, divisor, ref)
+            loss_total += losses.sum()
+            sizes.append(int(idx.numel()))
+        norms: dict[str, float] = {}
+        if self.mode == "facility" and self.plan is not None and self.plan.noise is not None:
+            norms = self._release(dict(self.model.named_parameters()), ref, source)
+        return self.close_round(
+            ledger,
+            steps=steps,
+            sizes=sizes,
+            loss_total=float(loss_total),
+            sampling_rate=q,
+            server_round=server_round,
+            account_spend=account_spend,
+            update_norms=norms,
+        )
+
+    # ------------------------------------------------------------------ round bookkeeping
+    def random_source(self, generator: torch.Generator | None) -> RandomSource:
+        """The round's source of sampling and noise (every path's, the batched one's too).
+
+        ``generator`` None: the facility's secret (OS entropy: the CSPRNG with
+        ``secure_rng`` for an accounted setting, else a generator seeded from OS entropy).
+        A seeded ``generator`` gives reproducible noise; for an accounted (DP) setting it is
+        refused with a :class:`ConfigError` unless the config opts in with
+        ``reproducible_noise=True``, because whoever knows that seed can remove the noise.
+        """
+        plan = self.plan
+        accounted = plan is not None and plan.accounted
+        reproducible = plan is not None and plan.config.reproducible_noise
+        if accounted and generator is not None and not reproducible:
+            raise ConfigError(
+                "a seeded generator makes the DP noise reproducible by whoever knows its seed; "
+                "pass generator=None (the facility's secret) or opt in with "
+                f"reproducible_noise=True. Found generator={generator!r}"
+            )
+        # the CSPRNG for what is accounted; clip-only and plain training need no secret
+        secure = bool(accounted and plan is not None and plan.config.secure_rng)
+        return make_random_source(secure=secure and generator is None, generator=generator)
+
+    def open_round(
+        self,
+        X: ArrayLike,
+        Y: ArrayLike,
+        *,
+        steps: int,
+        ledger: PrivacyLedger | None,
+        server_round: int,
+    ) -> tuple[torch.Tensor, torch.Tensor, PrivacyLedger | None]:
+        """Check a round's inputs; return ``(x, y, ledger)`` (the ledger opened, DP modes)."""
         if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
             raise ConfigError(f"steps must be an int >= 0. Found {steps!r}")
         dtype = self.params[0].dtype
@@ -273,63 +334,54 @@ class LocalTrainer:
         if n == 0:
             raise ConfigError("no training examples (n = 0)")
         plan = self.plan
-        accounted = plan is not None and plan.accounted
-        reproducible = plan is not None and plan.config.reproducible_noise
-        if accounted and generator is not None and not reproducible:
-            raise ConfigError(
-                "a seeded generator makes the DP noise reproducible by whoever knows its seed; "
-                "pass generator=None (the facility's secret) or opt in with "
-                f"reproducible_noise=True. Found generator={generator!r}"
-            )
-        q = min(1.0, self.batch_size / n)
-        if accounted:
-            assert plan is not None
+        if plan is not None and plan.accounted:
+            q = min(1.0, self.batch_size / n)
             ledger = plan.open_ledger(ledger, server_round=server_round, sampling_rate=q)
         else:
             ledger = None
         if self.mode == "sample" and plan is not None:
             plan.config.check_delta(n)
-        # the CSPRNG for what is accounted; clip-only and plain training need no secret
-        secure = bool(
-            accounted and plan is not None and plan.config.secure_rng and not reproducible
-        )
-        source = make_random_source(secure=secure, generator=generator)
-        gen = generator if generator is not None else getattr(source, "generator", None)
-        divisor = q * n
-        ref = self.reference(prox_ref)
-        loss_total = torch.zeros((), dtype=dtype)
-        sizes: list[int] = []
-        for _ in range(steps):
-            idx = self._batch(source, gen, n, q)
-            losses = self.step(x.index_select(0, idx), y.index_select(0, idx), source, divisor, ref)
-            loss_total += losses.sum()
-            sizes.append(int(idx.numel()))
-        norms: dict[str, float] = {}
-        if self.mode == "facility" and plan is not None and plan.noise is not None:
-            norms = self._release(ref, source)
-        seen = sum(sizes)
+        return x, y, ledger
+
+    def close_round(
+        self,
+        ledger: PrivacyLedger | None,
+        *,
+        steps: int,
+        sizes: Sequence[int],
+        loss_total: float,
+        sampling_rate: float,
+        server_round: int,
+        account_spend: bool,
+        update_norms: Mapping[str, float],
+    ) -> LocalTrainResult:
+        """Record the round in the ledger (DP modes) and describe it."""
+        plan = self.plan
         spend = None
         if ledger is not None and plan is not None:  # an accounted setting
             ledger = plan.record_round(
-                ledger, sampling_rate=q, steps=steps, server_round=server_round
+                ledger, sampling_rate=sampling_rate, steps=steps, server_round=server_round
             )
             spend = plan.spend(ledger, self.accountants) if account_spend else None
+        seen = sum(sizes)
         return LocalTrainResult(
             steps=steps,
             examples_seen=seen,
-            mean_loss=float(loss_total) / seen if seen else math.nan,
+            mean_loss=loss_total / seen if seen else math.nan,
             batch_sizes=tuple(sizes),
-            sampling_rate=q,
+            sampling_rate=sampling_rate,
             ledger=ledger,
             spend=spend,
-            update_norms=norms,
+            update_norms=dict(update_norms),
         )
 
     @torch.no_grad()
-    def _release(self, ref: torch.Tensor, source: RandomSource) -> dict[str, float]:
+    def _release(
+        self, named: Mapping[str, torch.Tensor], ref: torch.Tensor, source: RandomSource
+    ) -> dict[str, float]:
+        """Facility-level DP: clip and noise the round's update of ``named`` in place."""
         assert self.plan is not None
         assert self.plan.noise is not None
-        named = dict(self.model.named_parameters())
         refs = dict(zip(self.names, torch.split(ref, self._sizes), strict=True))
         reference = {n: refs[n].view(named[n].shape) for n in self.names}
         release = privatize_update(

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 import torch
+from flwr.app import ConfigRecord, Message, MessageType, RecordDict
 
-from hierfedcea.clients.facility import FacilityData, facility_data
-from hierfedcea.config import RunConfig, with_overrides
+from hierfedcea.client_app import app as client_app
+from hierfedcea.clients.facility import FacilityData, evaluate_model, facility_data
+from hierfedcea.config import RunConfig, to_run_config, with_overrides
 from hierfedcea.errors import ConfigError
 from hierfedcea.experiments import pooled
 from hierfedcea.experiments.pooled import (
@@ -16,8 +19,14 @@ from hierfedcea.experiments.pooled import (
     run_pooled,
     train_centralized,
     train_current_tl,
+    train_current_tl_all,
 )
+from hierfedcea.inprocess import InProcessGrid
+from hierfedcea.model import state_arrays
 from hierfedcea.results import read_final
+from hierfedcea.strategies.records import arrays_to_record
+from hierfedcea.strategies.registry import initial_model
+from hierfedcea.tiers import Tier, record_key
 
 
 def small(**extra) -> RunConfig:
@@ -84,6 +93,30 @@ def test_current_tl_never_pretrains_on_the_target_facility(monkeypatch, one_torc
     assert info["finetune-loss"] > 1e6  # ... and fine-tuning used exactly those data
 
 
+def test_current_tl_batched_equals_each_facility_trained_alone(one_torch_thread):
+    cfg = small(strategy="current-tl")
+    batched = train_current_tl_all(cfg)
+    assert len(batched) == 3
+    for index, (arrays, info) in enumerate(batched):
+        alone, alone_info = train_current_tl(cfg, index)
+        for name, value in alone.items():
+            np.testing.assert_allclose(arrays[name], value, rtol=1e-4, atol=1e-5, err_msg=name)
+        assert info["pretrain-loss"] == pytest.approx(alone_info["pretrain-loss"], rel=1e-5)
+        assert info["finetune-loss"] == pytest.approx(alone_info["finetune-loss"], rel=1e-5)
+
+
+def test_current_tl_batched_leaves_each_target_out_of_its_pretraining(
+    monkeypatch, one_torch_thread
+):
+    cfg = small(strategy="current-tl")
+    _poison(monkeypatch, target=1)
+    infos = [info for _, info in train_current_tl_all(cfg)]
+    assert infos[1]["pretrain-loss"] < 100.0  # facility 1's poisoned rows were left out
+    assert infos[1]["finetune-loss"] > 1e6
+    assert infos[0]["pretrain-loss"] > 1e6  # ... and the others pre-trained on them
+    assert infos[2]["pretrain-loss"] > 1e6
+
+
 def test_centralized_pools_every_facility(monkeypatch, one_torch_thread):
     cfg = small(strategy="centralized")
     _poison(monkeypatch, target=2)
@@ -112,15 +145,87 @@ def test_run_pooled_writes_the_federated_output_format(tmp_path, one_torch_threa
 
 
 def test_pooled_evaluation_is_the_federated_final_evaluation(tmp_path, one_torch_thread):
-    from hierfedcea.clients.facility import evaluate_model
-
+    """The Centralized model, sent to a federated facility in a final EVALUATE message (a
+    FedAvg job: every parameter global), scores what run_pooled wrote for that facility."""
     cfg = small(strategy="centralized")
     arrays, _ = train_centralized(cfg)
-    out = run_pooled(cfg, output_dir=tmp_path, echo=False)
-    final = read_final(out)
-    ref = evaluate_model(
-        cfg, 1, arrays, days=cfg.eval.final_days, start_day=cfg.eval.final_start_day, final=True
+    final = read_final(run_pooled(cfg, output_dir=tmp_path, echo=False))
+    # send-metrics: the evaluation in the reply itself (by default it stays at the facility)
+    fed = with_overrides(
+        cfg, {"strategy": "fedavg", "privacy.mode": "none", "privacy.send-metrics": True}
     )
-    assert final["facilities"]["F01"]["rmse_vpd_kpa"] == pytest.approx(
-        ref["rmse_vpd_kpa"], rel=1e-12
+    grid = InProcessGrid(client_app, 3, run_config=to_run_config(fed))
+    content = RecordDict(
+        {
+            "arrays": arrays_to_record({record_key(Tier.GLOBAL, n): v for n, v in arrays.items()}),
+            "config": ConfigRecord({"job-index": 0, "server-round": fed.num_server_rounds}),
+        }
     )
+    (reply,) = grid.send_and_receive(
+        [Message(content, dst_node_id=2, message_type=MessageType.EVALUATE)]
+    )
+    assert not reply.has_error()
+    federated = reply.content["metrics"]
+    pooled_f01 = final["facilities"]["F01"]
+    for key in ("rmse_vpd_kpa", "energy_kwh_m2_day", "time_in_band_pct", "num-examples"):
+        assert pooled_f01[key] == pytest.approx(federated[key], rel=1e-12), key
+    # the deployed model is the trained one: the round-0 model scores differently
+    untrained = evaluate_model(
+        cfg,
+        1,
+        state_arrays(initial_model(cfg)),
+        days=cfg.eval.final_days,
+        start_day=cfg.eval.final_start_day,
+        final=True,
+    )
+    assert untrained["rmse_vpd_kpa"] != pytest.approx(pooled_f01["rmse_vpd_kpa"], rel=1e-6)
+
+
+#: The clip-only control as conf/experiments.yaml defines it (the privacy config's mode).
+CLIP_ONLY = {"privacy.mode": "clip-only"}
+ZERO_NOISE = {"privacy.noise-global": 0.0, "privacy.noise-cluster": 0.0, "privacy.noise-local": 0.0}
+
+
+def test_clip_only_is_the_mode_or_zero_noise_dp_sgd():
+    assert not pooled.is_clip_only(RunConfig().privacy)  # calibrated noise: DP
+    assert pooled.is_clip_only(small(**CLIP_ONLY).privacy)
+    assert pooled.is_clip_only(small(**ZERO_NOISE).privacy)  # DP-SGD with every z_t = 0
+    assert not pooled.is_clip_only(small(**ZERO_NOISE, **{"privacy.mode": "none"}).privacy)
+    assert not pooled.is_clip_only(small(**{"privacy.noise-global": 0.0}).privacy)
+
+
+def test_the_clip_only_control_clips_the_pooled_baselines(one_torch_thread):
+    base = small(strategy="centralized")
+    plain, _ = train_centralized(base)
+    # the default DP setting is ignored by the pooled baselines: plain SGD, bit for bit
+    dp, _ = train_centralized(with_overrides(base, {"privacy.target-epsilon-joint": 2.0}))
+    assert all(torch.equal(torch.as_tensor(plain[k]), torch.as_tensor(dp[k])) for k in plain)
+    # clipping that never binds, no noise: plain SGD through the per-example path
+    loose = {**CLIP_ONLY, "privacy.clip-global": 1e9}
+    same, _ = train_centralized(with_overrides(base, loose))
+    for k in plain:
+        torch.testing.assert_close(
+            torch.as_tensor(same[k]), torch.as_tensor(plain[k]), rtol=2e-5, atol=1e-6
+        )
+    # clipping that binds changes the model (and Current-TL's too)
+    tight = {**CLIP_ONLY, "privacy.clip-global": 1e-3}
+    clipped, _ = train_centralized(with_overrides(base, tight))
+    assert max(float(abs(clipped[k] - plain[k]).max()) for k in plain) > 1e-3
+    tl_plain, _ = train_current_tl(small(strategy="current-tl"), 0)
+    tl_clip, _ = train_current_tl(small(strategy="current-tl", **tight), 0)
+    assert max(float(abs(tl_clip[k] - tl_plain[k]).max()) for k in tl_plain) > 1e-3
+
+
+def test_local_only_clips_in_its_clip_only_control():
+    from hierfedcea.clients.algorithms import _plan
+    from hierfedcea.methods import tier_map_for
+
+    for strategy in ("local", "fedavg", "hierfedcea"):
+        cfg = small(strategy=strategy, **CLIP_ONLY)
+        plan = _plan(cfg, tier_map_for(cfg), 1000, cfg.training.local_steps)
+        assert plan is not None, strategy
+        assert plan.noise is not None, strategy
+        assert set(plan.noise.noise_multipliers) == {0.0}, strategy
+        assert set(plan.noise.clip_norms) == {1.0}, strategy
+    local = small(strategy="local")
+    assert _plan(local, tier_map_for(local), 1000, local.training.local_steps) is None
