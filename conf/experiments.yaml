@@ -40,15 +40,11 @@ protocols:
 # Controls the experiment configs reference by interpolation (${controls.<name>}), each
 # defined here once.
 controls:
-  # The clip-only control: DP-SGD's per-example clipping and Poisson sampling, no noise
-  # (PrivacyConfig.clip_only; Local-Only and the pooled baselines clip in it too).
-  # ONE-PLACE SWITCH (privacy branch): once the privacy config has its clip-only mode, this is
-  #   {privacy.mode: clip}   (and PrivacyConfig.clip_only must accept that mode)
+  # The clip-only control: DP-SGD's per-example clipping and Poisson sampling, no noise, no
+  # ledger and no epsilon (privacy.mode clip-only, PrivacyConfig.clip_only; Local-Only and the
+  # pooled baselines clip in it too).
   clip_only:
-    privacy.mode: sample
-    privacy.noise-global: 0.0
-    privacy.noise-cluster: 0.0
-    privacy.noise-local: 0.0
+    privacy.mode: clip-only
   # HierFedCEA's refinement variant beside the paper's rule (ablations).
   # ONE-PLACE SWITCH (testbed branch): the variant's own key, e.g.
   #   {strategy: hierfedcea, aggregation.refine-rule: <the variant>}

@@ -144,7 +144,7 @@ def test_plan_run_summarise_report(tmp_path, one_torch_thread):
         )
 
 
-CLIP = {"privacy.noise-global": 0.0, "privacy.noise-cluster": 0.0, "privacy.noise-local": 0.0}
+CLIP = {"privacy.mode": "clip-only"}  # the clip-only control (conf/experiments.yaml)
 
 
 @pytest.mark.slow

@@ -11,7 +11,7 @@ from hierfedcea.experiments.report import write_report
 from hierfedcea.experiments.summarize import summarize
 from tests.experiments._fake import FakeRun
 
-CLIP = {"privacy.noise-global": 0.0, "privacy.noise-cluster": 0.0, "privacy.noise-local": 0.0}
+CLIP = {"privacy.mode": "clip-only"}  # the clip-only control (conf/experiments.yaml)
 PROTOCOLS = {"paper": {}, "credible": {"training.lr": 0.05}}
 REPO = Path(__file__).resolve().parents[2]
 

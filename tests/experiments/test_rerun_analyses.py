@@ -19,7 +19,7 @@ from hierfedcea.experiments.analysis.table2 import analyze_table2
 from hierfedcea.experiments.collect import Outputs
 from tests.experiments._fake import FakeRun
 
-CLIP = {"privacy.noise-global": 0.0, "privacy.noise-cluster": 0.0, "privacy.noise-local": 0.0}
+CLIP = {"privacy.mode": "clip-only"}  # the clip-only control (conf/experiments.yaml)
 # fleet-mean final RMSE by (method, seed); the seeds disagree on fedavg vs local
 FLEET = {
     "local": [0.090, 0.080, 0.100],
