@@ -3,13 +3,22 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
+from flwr.app import Message, MessageType, RecordDict
 
+from hierfedcea.bundle import is_bundle, unpack
+from hierfedcea.client_app import app as client_app
+from hierfedcea.clients import bundled
 from hierfedcea.clients.observations import is_public
+from hierfedcea.config import to_run_config, with_overrides
+from hierfedcea.inprocess import InProcessGrid
 from hierfedcea.privacy.config import REPRODUCIBLE_NOISE_WARNING, SEND_METRICS_WARNING
 from hierfedcea.results import read_final, read_rounds
+from hierfedcea.server_app import run_jobs
+from hierfedcea.strategies.records import record_to_arrays
 from tests.privacy._runs import Spy, run, small
 
 pytestmark = pytest.mark.slow
@@ -99,3 +108,85 @@ def test_send_metrics_puts_them_in_the_replies_and_says_so(tmp_path):
         assert "rmse_vpd_kpa" in reply.metrics
     notes = json.loads((tmp_path / "config.json").read_text())["privacy_notes"]
     assert SEND_METRICS_WARNING in notes
+
+
+#: Two DP jobs on the same facilities: with ``engine.bundle`` (the default) each facility gets
+#: one message a round and trains both jobs in one batched call (``training.batched``).
+TWO_JOBS = {"jobs": json.dumps([{"strategy": "hierfedcea"}, {"strategy": "hierfedcea", "seed": 1}])}
+
+
+class BundleSpy:
+    """Each bundled TRAIN reply's per-job content, as the server receives it."""
+
+    def __init__(self) -> None:
+        self.grid: InProcessGrid | None = None
+        self.train: dict[tuple[int, int, int], RecordDict] = {}  # (node, round, job)
+        self.metric_keys: set[str] = set()
+
+    def __call__(self, node: int, reply: Message) -> Message:
+        assert self.grid is not None
+        sent = {m.metadata.message_id: m for m in self.grid.pushed}
+        msg = sent[reply.metadata.reply_to_message_id]
+        if msg.metadata.message_type == MessageType.QUERY:
+            return reply
+        assert is_bundle(reply.content), "two jobs at one facility must travel bundled"
+        asked = unpack(msg.content)
+        for job, content in unpack(reply.content).items():
+            assert isinstance(content, RecordDict), content
+            for record in content.metric_records.values():
+                self.metric_keys.update(record)
+            if msg.metadata.message_type == MessageType.TRAIN:
+                config = asked[job]["config"]
+                server_round = int(config["server-round"])  # type: ignore[index,arg-type]
+                self.train[(node, server_round, job)] = content
+        return reply
+
+
+def _bundled_run(cfg_overrides: dict[str, object], out: Path) -> BundleSpy:
+    spy = BundleSpy()
+    cfg = with_overrides(small(**TWO_JOBS, **cfg_overrides), {"output-dir": str(out)})
+    grid = InProcessGrid(
+        client_app, cfg.fleet.num_facilities, run_config=to_run_config(cfg), tamper=spy
+    )
+    spy.grid = grid
+    run_jobs(grid, cfg, echo=False)
+    return spy
+
+
+def _arrays(content: RecordDict) -> dict[str, np.ndarray]:
+    return record_to_arrays(content.array_records["arrays"])
+
+
+def test_bundled_and_batched_replies_are_secret_too(tmp_path, monkeypatch):
+    """The bundled path and the batched trainer draw from the same secret as one job alone."""
+    calls: list[int] = []
+    train_batched = bundled.train_batched
+
+    def counting(specs):  # type: ignore[no-untyped-def]
+        calls.append(len(specs))
+        return train_batched(specs)
+
+    monkeypatch.setattr(bundled, "train_batched", counting)
+    first = _bundled_run({}, tmp_path / "a")
+    second = _bundled_run({}, tmp_path / "b")
+    seeded = _bundled_run(REPRODUCIBLE, tmp_path / "c")
+    seeded_again = _bundled_run(REPRODUCIBLE, tmp_path / "d")
+    assert calls  # both jobs really trained batched
+    assert all(n == 2 for n in calls)
+    assert first.train.keys() == second.train.keys() == seeded.train.keys()
+    assert len(first.train) == 3 * 2 * 2  # facilities x rounds x jobs
+    for key in first.train:
+        a, b = _arrays(first.train[key]), _arrays(second.train[key])
+        c, d = _arrays(seeded.train[key]), _arrays(seeded_again.train[key])
+        assert not _same(a, b), key
+        assert not _same(a, c), key
+        assert _same(c, d), key
+    # and no monitoring metric in any bundled reply, client-seconds included
+    assert first.metric_keys
+    assert all(is_public(k) for k in first.metric_keys), sorted(first.metric_keys)
+    jobs = [d for d in (tmp_path / "a").iterdir() if (d / "config.json").exists()]
+    assert len(jobs) == 2
+    for directory in jobs:  # while the harness still records them from the stores
+        last = read_rounds(directory)[-1]
+        assert all("client-seconds" in m for m in last["facilities"].values())
+        assert all(np.isfinite(m["train-loss"]) for m in last["facilities"].values())
