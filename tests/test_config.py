@@ -66,17 +66,26 @@ def test_values_flower_hands_back_as_strings_or_ints_are_coerced():
 @pytest.mark.parametrize(
     ("key", "value", "match"),
     [
-        ("num-facilities", 0, "num_facilities"),
-        ("fleet.heterogeneity", "extreme", "heterogeneity"),
-        ("aggregation.tau", 1.5, "tau"),
-        ("training.prox-mu", -0.1, "prox_mu"),
+        ("num-facilities", 0, "^num-facilities must"),
+        ("fleet.heterogeneity", "extreme", "^fleet.heterogeneity must"),
+        ("aggregation.tau", 1.5, "^aggregation.tau must"),
+        ("training.prox-mu", -0.1, "^training.prox-mu must be >= 0"),
         ("strategy", "fedsomething", "strategy"),
-        ("aggregation.min-cluster-size", 0, "min_cluster_size"),
-        ("privacy.delta", 0.0, "delta"),
+        ("aggregation.min-cluster-size", 0, "^aggregation.min-cluster-size must"),
+        ("privacy.delta", 0.0, "^privacy.delta must"),
+        ("privacy.target-epsilon-global", -1.0, "^privacy.target-epsilon-global must"),
         ("training.local-steps", 2.5, "training.local-steps"),
+        # infinite and NaN values are refused everywhere, naming the key
+        ("training.lr", float("inf"), "^training.lr must be a finite float. Found inf"),
+        ("fleet.data-days", "inf", "^fleet.data-days must be a finite float"),
+        ("engine.round-timeout", float("nan"), "^engine.round-timeout must be a finite"),
+        ("bounds.median-factor", float("inf"), "^bounds.median-factor must be a finite"),
+        ("bounds.mode", "maybe", "^bounds.mode must be one of"),
+        ("resume", True, "resume needs the output-dir"),
     ],
 )
 def test_bad_values_are_refused_naming_them(key, value, match):
+    """Messages name keys in kebab case, as the user types them in a run config."""
     with pytest.raises(ConfigError, match=match):
         with_overrides(RunConfig(), {key: value})
 

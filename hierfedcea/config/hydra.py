@@ -8,7 +8,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
-from hierfedcea.config.run import RunConfig, coerce, field_types
+from hierfedcea.config.run import RunConfig, coerce, construct, field_types
 from hierfedcea.config.sections import FEDERATED_STRATEGIES, require
 from hierfedcea.errors import ConfigError
 
@@ -131,4 +131,4 @@ def _from_nested(cls: type[T], data: Mapping[str, Any], prefix: tuple[str, ...])
             kwargs[name] = _from_nested(annotation, value or {}, path)  # type: ignore[arg-type]
         else:
             kwargs[name] = coerce(value, annotation, ".".join(path))
-    return cls(**kwargs)
+    return construct(cls, kwargs, prefix, ".".join)

@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
+import re
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar, Union
@@ -28,12 +30,14 @@ from hierfedcea.config.sections import (
     TrainingConfig,
     require,
 )
+from hierfedcea.core.bounds import InfluenceBounds
 from hierfedcea.errors import ConfigError
 from hierfedcea.privacy.config import PrivacyConfig
 
 __all__ = [
     "RunConfig",
     "coerce",
+    "construct",
     "field_types",
     "flower_config_table",
     "from_run_config",
@@ -60,12 +64,17 @@ class RunConfig:
     jobs : str
         JSON list of override mappings; each runs as its own job, multiplexed in one Flower
         run (empty: the run is one job).
+    resume : bool
+        Continue the run already in ``output_dir`` from its last checkpoint (a run that was
+        killed): no round lost or repeated in ``rounds.jsonl``; the facilities restore their
+        own state from their stores.  False refuses an ``output_dir`` that holds a run.
     """
 
     num_server_rounds: int = 100
     seed: int = 0
     output_dir: str = ""
     jobs: str = ""
+    resume: bool = False
     fleet: FleetConfig = field(default_factory=FleetConfig)
     training: TrainingConfig = field(default_factory=TrainingConfig)
     strategy: StrategyConfig = field(default_factory=StrategyConfig)
@@ -74,8 +83,17 @@ class RunConfig:
     attack: AttackConfig = field(default_factory=AttackConfig)
     coldstart: ColdStartConfig = field(default_factory=ColdStartConfig)
     engine: EngineConfig = field(default_factory=EngineConfig)
+    #: bounded influence of one reply on HierFedCEA's tiers (:mod:`hierfedcea.core.bounds`)
+    bounds: InfluenceBounds = field(default_factory=InfluenceBounds)
 
     def __post_init__(self) -> None:
+        for path, value in _walk(self).items():
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ConfigError(f"{_flat_key(path)} must be finite. Found {value!r}")
+        require(
+            not self.resume or bool(self.output_dir),
+            "resume needs the output-dir of the run to continue. Found output-dir ''",
+        )
         require(
             self.num_server_rounds >= 1,
             f"num_server_rounds must be >= 1. Found {self.num_server_rounds!r}",
@@ -88,7 +106,7 @@ class RunConfig:
             job_overrides(self.jobs)  # validates the JSON
         require(
             self.coldstart.facility < self.fleet.num_facilities,
-            f"coldstart facility must be < num_facilities ({self.fleet.num_facilities}). "
+            f"coldstart.facility must be < num-facilities ({self.fleet.num_facilities}). "
             f"Found {self.coldstart.facility!r}",
         )
 
@@ -195,11 +213,15 @@ def coerce(value: Any, annotation: Any, key: str) -> Any:
                 raise ValueError
             return int(value)
         if annotation is float:
-            return float(value)
+            f = float(value)
+            if not math.isfinite(f):
+                raise ValueError
+            return f
         if annotation is str:
             return str(value)
     except (TypeError, ValueError):
-        raise ConfigError(f"{key} must be {annotation.__name__}. Found {value!r}") from None
+        kind = "a finite float" if annotation is float else annotation.__name__
+        raise ConfigError(f"{key} must be {kind}. Found {value!r}") from None
     return value
 
 
@@ -216,7 +238,30 @@ def _build(cls: type[T], flat: Mapping[str, Any], prefix: tuple[str, ...], used:
         if key in flat:
             used.add(key)
             kwargs[f.name] = coerce(flat[key], annotation, key)
-    return cls(**kwargs)
+    return construct(cls, kwargs, prefix, _flat_key)
+
+
+def construct(
+    cls: type[T],
+    kwargs: Mapping[str, Any],
+    prefix: tuple[str, ...],
+    key_of: Callable[[tuple[str, ...]], str],
+) -> T:
+    """``cls(**kwargs)``; a ConfigError's field names become the keys the user typed.
+
+    The sections validate themselves and name their fields (``lr must be > 0``); a user
+    typed ``training.lr`` (run config) or ``training.lr`` / ``training.local_steps``
+    (Hydra), so each field name of ``cls`` in the message is replaced by ``key_of`` of its
+    path (:func:`_flat_key` for the run config).
+    """
+    try:
+        return cls(**kwargs)
+    except ConfigError as err:
+        message = str(err)
+        for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+            key = key_of((*prefix, f.name))
+            message = re.sub(rf"(?<![\w.\-]){re.escape(f.name)}(?![\w\-])", key, message)
+        raise ConfigError(message) from None
 
 
 def from_run_config(run_config: Mapping[str, Any], *, strict: bool = True) -> RunConfig:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from hierfedcea.core.attacks import AttackConfig as CoreAttack
+from hierfedcea.core.bounds import InfluenceBounds
 from hierfedcea.core.params import HierFedCEAParams
 from hierfedcea.errors import ConfigError
 
@@ -153,9 +154,12 @@ class StrategyConfig:
     trim_beta: float = 0.2
     krum_byzantine: int = 3
 
-    def hierfedcea_params(self, proximal_mu: float) -> HierFedCEAParams:
+    def hierfedcea_params(
+        self, proximal_mu: float, bounds: InfluenceBounds | None = None
+    ) -> HierFedCEAParams:
         """The core's parameters of a HierFedCEA round (validated there)."""
         return HierFedCEAParams(
+            bounds=bounds or InfluenceBounds(),
             tau=self.tau,
             min_cluster_size=self.min_cluster_size,
             refine_every=self.refine_every,
@@ -252,22 +256,30 @@ class AttackConfig:
     Parameters
     ----------
     kind : str
-        ``none``, ``sign-flip``, ``scale`` or ``gaussian`` (:data:`hierfedcea.core.ATTACKS`).
+        ``none``, ``sign-flip``, ``scale``, ``gaussian`` or ``garbage``
+        (:data:`hierfedcea.core.ATTACKS`).
     fraction : float
         Share of facilities that attack, in [0, 1); which ones is drawn from the seed.
     factor : float
-        Multiplier of the ``scale`` attack.
+        Multiplier of the ``scale`` attack; largest magnitude of ``garbage``.
     std : float
         Standard deviation of the ``gaussian`` attack, in parameter units.
+    num_examples_factor : float
+        Attackers multiply the ``num-examples`` they report by this (> 0; 1: the truth).
     """
 
     kind: str = "none"
     fraction: float = 0.0
     factor: float = 10.0
     std: float = 1.0
+    num_examples_factor: float = 1.0
 
     def __post_init__(self) -> None:
         self.core()  # the core validates kind, factor and std
+        require(
+            self.num_examples_factor > 0,
+            f"num_examples_factor must be > 0. Found {self.num_examples_factor!r}",
+        )
         require(
             0.0 <= self.fraction < 1.0,
             f"attack fraction must be in [0, 1). Found {self.fraction!r}",
@@ -280,7 +292,7 @@ class AttackConfig:
 
 @dataclass(frozen=True)
 class EngineConfig:
-    """Flower engine knobs (DESIGN section 9).
+    """Flower engine knobs (DESIGN section 9) and fault handling.
 
     Parameters
     ----------
@@ -289,8 +301,24 @@ class EngineConfig:
     round_timeout : float
         Seconds without any reply after which a round (or the final evaluation) goes on
         without the missing ones; every reply restarts the wait, so a long batch is not cut.
+    first_reply_timeout : float
+        The same wait while some facility has not replied at all yet in this run: its first
+        message pays the cold start (a worker process starting, caches being filled), so
+        ``round_timeout`` does not count it.
+    drain_timeout : float
+        Before a round's messages go out, seconds to wait for late replies of earlier
+        rounds (recorded as late, never aggregated): a facility still busy with a stale
+        message would only queue the new one behind it.  A facility still busy after it
+        gets no message that round (recorded as ``busy``).
+    node_wait : float
+        Seconds to wait for facilities that are no longer connected (a SuperNode lost)
+        before a round goes on with those it has; the missing ones are recorded.
+    max_failed_rounds : int
+        A job whose aggregation raised in this many consecutive rounds is marked failed;
+        a single failed round keeps the previous state and the job goes on.
     checkpoint_every : int
-        Save the strategies' state every this many rounds (0: only at the end).
+        Save the job's state (strategy, model) every this many rounds (0: only at the end);
+        ``resume`` continues from the last one.
     bytes_every : int
         Measure the serialized size of every message every this many rounds (and in round 1
         and the last); sizing a message costs ~0.3 ms (Flower hashes its object tree).
@@ -305,13 +333,29 @@ class EngineConfig:
 
     pull_interval: float = 0.01
     round_timeout: float = 600.0
-    checkpoint_every: int = 10
+    first_reply_timeout: float = 1800.0
+    drain_timeout: float = 60.0
+    node_wait: float = 120.0
+    max_failed_rounds: int = 3
+    checkpoint_every: int = 1
     bytes_every: int = 10
     window: int = 1
 
     def __post_init__(self) -> None:
         require(self.pull_interval > 0, f"pull_interval must be > 0. Found {self.pull_interval!r}")
         require(self.round_timeout > 0, f"round_timeout must be > 0. Found {self.round_timeout!r}")
+        require(
+            self.first_reply_timeout > 0,
+            f"first_reply_timeout must be > 0. Found {self.first_reply_timeout!r}",
+        )
+        require(
+            self.drain_timeout >= 0, f"drain_timeout must be >= 0. Found {self.drain_timeout!r}"
+        )
+        require(self.node_wait >= 0, f"node_wait must be >= 0. Found {self.node_wait!r}")
+        require(
+            self.max_failed_rounds >= 1,
+            f"max_failed_rounds must be >= 1. Found {self.max_failed_rounds!r}",
+        )
         require(
             self.checkpoint_every >= 0,
             f"checkpoint_every must be >= 0. Found {self.checkpoint_every!r}",

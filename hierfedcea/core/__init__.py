@@ -7,6 +7,7 @@ functions:
 - :mod:`~hierfedcea.core.clustering`: crop-family clusters and their refinement;
 - :mod:`~hierfedcea.core.cohort`: the facility registry and the cold-start protocol;
 - :mod:`~hierfedcea.core.validation`: checks on replies and configuration values;
+- :mod:`~hierfedcea.core.bounds`: bounded influence of one reply (norms, num-examples);
 - :mod:`~hierfedcea.core.params`: the validated parameters of a round;
 - :mod:`~hierfedcea.core.state`: the immutable server state with lossless save / load;
 - :mod:`~hierfedcea.core.hierarchical`: one server round of Algorithm 1;
@@ -32,6 +33,7 @@ from hierfedcea.core.attacks import (
     scale,
     sign_flip,
 )
+from hierfedcea.core.bounds import BOUND_MODES, InfluenceBounds, NormBound
 from hierfedcea.core.clustering import (
     Move,
     Refinement,
@@ -42,7 +44,7 @@ from hierfedcea.core.clustering import (
     should_refine,
 )
 from hierfedcea.core.cohort import FOUNDING_ROUND, FacilityRecord, Registry, new_cluster_tier
-from hierfedcea.core.hierarchical import aggregate_round, arrays_for
+from hierfedcea.core.hierarchical import aggregate_round, arrays_for, skip_round
 from hierfedcea.core.params import NEW_CLUSTER_INITS, HierFedCEAParams
 from hierfedcea.core.report import GLOBAL_UPDATE_STATUSES, FacilityOutcome, RoundReport
 from hierfedcea.core.state import HistoryEntry, StrategyState
@@ -60,6 +62,7 @@ from hierfedcea.core.validation import (
 
 __all__ = [
     "ATTACKS",
+    "BOUND_MODES",
     "CROP_FAMILY",
     "FACILITY_ID",
     "FOUNDING_ROUND",
@@ -73,8 +76,10 @@ __all__ = [
     "FacilityRecord",
     "HierFedCEAParams",
     "HistoryEntry",
+    "InfluenceBounds",
     "InvalidReplyError",
     "Move",
+    "NormBound",
     "Refinement",
     "Registry",
     "Reply",
@@ -96,6 +101,7 @@ __all__ = [
     "scale",
     "should_refine",
     "sign_flip",
+    "skip_round",
     "trust_scores",
     "trust_weighted_delta",
     "validate_reply",

@@ -9,6 +9,8 @@ faulty or malicious facility sends instead.  They are pure: randomness comes onl
 ``"sign-flip"``           ``-Δ`` (reverses the honest direction)
 ``"scale"``               ``factor * Δ`` (boosting; ``factor < 0`` also flips)
 ``"gaussian"``            ``Δ + N(0, std² I)`` (noise of ``std`` per coordinate)
+``"garbage"``             arbitrary finite values: each coordinate ``±10^e`` with a random
+                          sign and ``e ~ U(-3, log10 |factor|)`` (``Δ`` is ignored)
 ========================  ====================================================
 
 :func:`corrupt_parameters` applies one to a whole record of parameter arrays, which is what a
@@ -30,6 +32,7 @@ __all__ = [
     "ATTACKS",
     "AttackConfig",
     "corrupt_parameters",
+    "garbage",
     "gaussian_noise",
     "scale",
     "sign_flip",
@@ -54,6 +57,20 @@ def gaussian_noise(update: ArrayLike, std: float, rng: np.random.Generator) -> N
     return u + rng.normal(0.0, s, size=u.shape)
 
 
+def garbage(update: ArrayLike, factor: float, rng: np.random.Generator) -> NDArray[np.float64]:
+    """Arbitrary finite values of the shape of ``update``: ``±10^e``, ``e ~ U(-3, log10|f|)``.
+
+    Magnitudes spread over many decades up to ``|factor|`` (>= 1e-3), random signs; nothing
+    of ``update`` is kept. Drawn from ``rng``.
+    """
+    f = abs(require_real("factor", factor))
+    u = np.asarray(update, dtype=np.float64)
+    top = np.log10(max(f, 1e-3))
+    exponent = rng.uniform(-3.0, top, size=u.shape)
+    sign = np.where(rng.random(size=u.shape) < 0.5, -1.0, 1.0)
+    return np.asarray(sign * 10.0**exponent, dtype=np.float64)
+
+
 def _none(u: NDArray[np.float64], c: AttackConfig, rng: np.random.Generator) -> NDArray[np.float64]:
     return u
 
@@ -66,6 +83,7 @@ ATTACKS: Mapping[
     "sign-flip": lambda u, c, rng: sign_flip(u),
     "scale": lambda u, c, rng: scale(u, c.factor),
     "gaussian": lambda u, c, rng: gaussian_noise(u, c.std, rng),
+    "garbage": lambda u, c, rng: garbage(u, c.factor, rng),
 }
 
 
@@ -78,7 +96,7 @@ class AttackConfig:
     kind : str
         A key of :data:`ATTACKS`.
     factor : float
-        Multiplier of ``"scale"`` (finite).
+        Multiplier of ``"scale"``, largest magnitude of ``"garbage"`` (finite).
     std : float
         Standard deviation of ``"gaussian"``, >= 0, in the units of the parameters.
     """

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from hierfedcea.core.bounds import InfluenceBounds
 from hierfedcea.core.validation import require_bool, require_choice, require_int, require_real
+from hierfedcea.errors import ConfigError
 
 __all__ = ["NEW_CLUSTER_INITS", "HierFedCEAParams"]
 
@@ -45,6 +48,10 @@ class HierFedCEAParams:
         FedProx weight sent to the facilities, >= 0 (paper 0.01); not used by the server step.
     new_cluster_init : str
         One of :data:`NEW_CLUSTER_INITS`.
+    bounds : InfluenceBounds
+        How far one reply can move a tier and how much it can weigh
+        (:mod:`hierfedcea.core.bounds`); ``InfluenceBounds(mode="off")`` is the paper's
+        Algorithm 1 as written.
     """
 
     tau: float = 0.15
@@ -57,6 +64,7 @@ class HierFedCEAParams:
     refine: bool = True
     proximal_mu: float = 0.01
     new_cluster_init: str = "fleet-mean"
+    bounds: InfluenceBounds = field(default_factory=InfluenceBounds)
 
     def __post_init__(self) -> None:
         require_real("tau", self.tau, 0.0, 1.0)
@@ -69,6 +77,10 @@ class HierFedCEAParams:
         require_bool("refine", self.refine)
         require_real("proximal_mu", self.proximal_mu, 0.0)
         require_choice("new_cluster_init", self.new_cluster_init, NEW_CLUSTER_INITS)
+        if isinstance(self.bounds, Mapping):  # from to_dict()
+            object.__setattr__(self, "bounds", InfluenceBounds(**self.bounds))
+        if not isinstance(self.bounds, InfluenceBounds):
+            raise ConfigError(f"bounds must be an InfluenceBounds. Found {self.bounds!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly copy of the fields."""

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from hierfedcea.core.clustering import Move, SimilarityMatrix
@@ -15,8 +15,19 @@ __all__ = ["GLOBAL_UPDATE_STATUSES", "FacilityOutcome", "RoundReport"]
 #: ``aggregated``         the global tier moved by the (trust-)weighted mean update;
 #: ``no-trusted-update``  every contributing update had trust score 0: previous tier kept;
 #: ``no-contributors``    no accepted reply counted this round: previous tier kept;
-#: ``no-global-tier``     the tier map has no global parameters.
-GLOBAL_UPDATE_STATUSES = ("aggregated", "no-trusted-update", "no-contributors", "no-global-tier")
+#: ``no-global-tier``     the tier map has no global parameters;
+#: ``no-reference``       trust is on but the reference update is unusable (not finite, or 0):
+#:                        previous tier kept;
+#: ``aggregation-failed`` the round's aggregation raised: the whole previous state was kept
+#:                        (see :func:`hierfedcea.core.hierarchical.skip_round`).
+GLOBAL_UPDATE_STATUSES = (
+    "aggregated",
+    "no-trusted-update",
+    "no-contributors",
+    "no-global-tier",
+    "no-reference",
+    "aggregation-failed",
+)
 
 
 @dataclass(frozen=True)
@@ -41,6 +52,13 @@ class FacilityOutcome:
         ``max(0, cos(Δ_G, g_ref))`` for a contributing reply when trust is on, else None.
     global_weight, cluster_weight : float
         Its normalised weight in the tier-1 and in its cluster's tier-2 aggregate.
+    norm_global, norm_cluster : float or None
+        L2 norm of its tier-1 and tier-2 update before bounding (contributing replies).
+    clipped : tuple of str
+        What the bounds cut (:mod:`hierfedcea.core.bounds`): ``"global"``, ``"cluster"``
+        (update rescaled to the round's bound), ``"num-examples"`` (lowered to its cap).
+    reported_examples : float
+        ``num-examples`` as reported (``num_examples`` is the value used, after bounding).
     """
 
     facility_id: str
@@ -54,6 +72,10 @@ class FacilityOutcome:
     trust_score: float | None = None
     global_weight: float = 0.0
     cluster_weight: float = 0.0
+    norm_global: float | None = None
+    norm_cluster: float | None = None
+    clipped: tuple[str, ...] = ()
+    reported_examples: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -78,6 +100,11 @@ class RoundReport:
         Reassignments applied by refinement.
     similarity : SimilarityMatrix or None
         The refinement's similarity matrix, when it ran.
+    norm_bounds : mapping of str to float
+        The round's update-norm bound per tier (``"global"``, ``"cluster"``; absent when no
+        bound applied).
+    error : str
+        Why the aggregation failed (``global_update == "aggregation-failed"``), else "".
     """
 
     round: int
@@ -89,11 +116,18 @@ class RoundReport:
     refined: bool = False
     moves: tuple[Move, ...] = ()
     similarity: SimilarityMatrix | None = None
+    norm_bounds: Mapping[str, float] = field(default_factory=dict)
+    error: str = ""
 
     @property
     def global_kept(self) -> bool:
-        """Whether tier 1 stayed as it was (no trusted update or no contributors)."""
-        return self.global_update in ("no-trusted-update", "no-contributors")
+        """Whether tier 1 stayed as it was (nothing usable to move it by)."""
+        return self.global_update in (
+            "no-trusted-update",
+            "no-contributors",
+            "no-reference",
+            "aggregation-failed",
+        )
 
     @property
     def accepted(self) -> tuple[str, ...]:
@@ -124,6 +158,8 @@ class RoundReport:
             "clusters_created": list(self.clusters_created),
             "refined": self.refined,
             "moves": [asdict(m) for m in self.moves],
+            "norm_bounds": dict(self.norm_bounds),
+            "error": self.error,
             "similarity": None
             if sim is None
             else {

@@ -124,6 +124,11 @@ class PrivacyConfig:
     secure_rng : bool
         Draw Poisson sampling and noise from the operating system's CSPRNG instead of a
         seeded ``torch.Generator`` (see :mod:`hierfedcea.privacy.noise`).  Default False.
+    reproducible_noise : bool
+        Opt in to seeded, reproducible DP noise and batch sampling (tests, exact crash
+        resume).  Default False: noise is meant to come from a facility secret.  (This field
+        is declared here for the runs and tests that need it; which source False selects is
+        the business of :mod:`hierfedcea.privacy.noise`.)
     participation_rate : float
         ``"facility"`` mode: rate p in (0, 1] at which a facility is Poisson-sampled into a
         round.  1 (default) accounts every round it takes part in as one Gaussian mechanism;
@@ -151,6 +156,7 @@ class PrivacyConfig:
     accountant: str = "rdp"
     local_tier: str = "noised"
     secure_rng: bool = False
+    reproducible_noise: bool = False
     participation_rate: float = 1.0
     sampling_rate_grid: float = 0.0
 
@@ -201,6 +207,10 @@ class PrivacyConfig:
         object.__setattr__(self, "joint_split", tuple(float(w) for w in split))
         if not isinstance(self.secure_rng, bool):
             raise ConfigError(f"secure_rng must be a bool. Found {self.secure_rng!r}")
+        if not isinstance(self.reproducible_noise, bool):
+            raise ConfigError(
+                f"reproducible_noise must be a bool. Found {self.reproducible_noise!r}"
+            )
         if not 0.0 < self.participation_rate <= 1.0:
             raise ConfigError(
                 f"participation_rate must be in (0, 1]. Found {self.participation_rate!r}"

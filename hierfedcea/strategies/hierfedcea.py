@@ -26,8 +26,9 @@ See :mod:`hierfedcea.clients.protocol` for helpers that do each of these.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping
-from logging import INFO, WARNING
+from logging import ERROR, INFO, WARNING
 from pathlib import Path
+from traceback import format_exc
 from typing import Any
 
 import numpy as np
@@ -54,6 +55,7 @@ from hierfedcea.core import (
     StrategyState,
     aggregate_round,
     arrays_for,
+    skip_round,
 )
 from hierfedcea.errors import ConfigError
 from hierfedcea.strategies.records import (
@@ -179,13 +181,14 @@ class HierFedCEA(Strategy):
             fid = reply.metrics.get(FACILITY_ID)
             if isinstance(fid, str):
                 contents[fid] = msg.content
-        g_ref = None
-        if self.params.trust and self.reference is not None:
-            g_ref = np.asarray(
-                self.reference(state.global_tier, state.cluster_tiers, server_round),
-                dtype=np.float64,
-            )
-        new_state, report = aggregate_round(state, core_replies, g_ref, self.params)
+        while state.round < server_round - 1:  # rounds whose aggregation never ran here
+            state, _ = skip_round(state, f"round {state.round + 1} was not aggregated")
+        try:
+            g_ref = self._reference(state, server_round)
+            new_state, report = aggregate_round(state, core_replies, g_ref, self.params)
+        except Exception as err:  # one round's failure must not end the job: keep the state
+            log(ERROR, "round %d: aggregation failed, state kept:\n%s", server_round, format_exc())
+            new_state, report = skip_round(state, f"{type(err).__name__}: {err}")
         self.state, self._report = new_state, report
         for outcome in report.outcomes:
             if not outcome.accepted:
@@ -251,6 +254,20 @@ class HierFedCEA(Strategy):
             prefix, sep, rest = key.partition("/")
             named[rest if sep and prefix in tiers else key] = np.asarray(value)
         self.state = StrategyState.initial(self.tier_map, named)
+
+    def _reference(self, state: StrategyState, server_round: int) -> NDArray[np.float64] | None:
+        """g_ref of the round; NaNs (``no-reference``) if the reference itself fails."""
+        if not (self.params.trust and self.reference is not None):
+            return None
+        size = state.layout.size(Tier.GLOBAL)
+        try:
+            return np.asarray(
+                self.reference(state.global_tier, state.cluster_tiers, server_round),
+                dtype=np.float64,
+            )
+        except Exception as err:  # a poisoned model must not end the job: no trust this round
+            log(WARNING, "round %d: the trust reference failed (%s)", server_round, err)
+            return np.full(size, np.nan)
 
     def _require_state(self) -> StrategyState:
         if self.state is None:

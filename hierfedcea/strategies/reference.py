@@ -4,11 +4,16 @@ FLTrust (Cao et al., NDSS 2021) scores each client update by its cosine with the
 the server computes on a small *root* dataset it trusts. Here the root set is generated
 by the simulator's first-principles model (:func:`hierfedcea.sim.reference_dataset`: a
 nominal reference facility's operating points, labelled with oracle gains) — no facility's
-data. Each round the server assembles the current global tier with the mean of the
-cluster models (local tier 0, as for a newcomer), runs the same E local steps the
-facilities run (lr, batch; no proximal term, no DP: the set is public physics), and
+data. Each round the server assembles the current global tier with the coordinate-wise
+median of the cluster models (local tier 0, as for a newcomer), runs the same E local steps
+the facilities run (lr, batch; no proximal term, no DP: the set is public physics), and
 returns the global tier's update direction (new - old), which is what trust scores compare
 facility updates with.
+
+The median, not the mean: one cluster whose model was poisoned (a cluster of one faulty
+facility, say) cannot move it while most clusters are sound, so it cannot turn the
+reference into NaN or 0.  Should the reference still come out unusable, the core keeps
+tier 1 for that round (``no-reference``) and the run goes on.
 """
 
 from __future__ import annotations
@@ -98,7 +103,7 @@ class PhysicsReference:
         cluster_names = self.tier_map.names(Tier.CLUSTER)
         if cluster_names and cluster_tiers:
             for name in cluster_names:
-                full[name] = np.mean(
+                full[name] = np.median(
                     [np.asarray(t[name], dtype=np.float64) for t in cluster_tiers.values()], axis=0
                 ).astype(np.float32)
         self.trainer.load(full)
@@ -110,4 +115,5 @@ class PhysicsReference:
         after = self.layout.flatten(
             Tier.GLOBAL, {n: p.detach().numpy() for n, p in self.model.named_parameters()}
         )
-        return after - before
+        with np.errstate(invalid="ignore", over="ignore"):
+            return after - before

@@ -45,7 +45,7 @@ def test_corrupt_parameters_sign_flip_reflects_about_what_was_sent():
 
 
 def test_attack_config_is_validated():
-    assert set(ATTACKS) == {"none", "sign-flip", "scale", "gaussian"}
+    assert set(ATTACKS) == {"none", "sign-flip", "scale", "gaussian", "garbage"}
     for kwargs, text in [
         ({"kind": "flip"}, "'flip'"),
         ({"std": -1.0}, "-1.0"),

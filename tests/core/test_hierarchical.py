@@ -8,6 +8,7 @@ from numpy.testing import assert_allclose, assert_array_equal
 from hierfedcea.core import (
     AttackConfig,
     HierFedCEAParams,
+    InfluenceBounds,
     Reply,
     StrategyState,
     aggregate_round,
@@ -133,17 +134,24 @@ def test_all_zero_trust_keeps_the_previous_global_tier():
     assert new.history[-1].global_update == "no-trusted-update"
 
 
-def test_trust_needs_a_valid_g_ref():
+def test_trust_needs_a_g_ref_and_an_unusable_one_keeps_tier_one():
     state = StrategyState.initial(GENERIC_MAP, generic_arrays())
-    for bad, text in [
-        (None, "None"),
-        (np.ones(3), r"\(3,\)"),
-        (np.zeros(8), "norm 0.0"),
-        (np.full(8, np.nan), "finite"),
-    ]:
+    for bad, text in [(None, "None"), (np.ones(3), r"\(3,\)")]:  # caller bugs
         with pytest.raises(ConfigError, match=text):
             aggregate_round(state, [], bad, HierFedCEAParams())
     aggregate_round(state, [], None, NO_TRUST)  # no g_ref needed without trust
+    # a reference computed from a poisoned model (0 or NaN): the round goes on, tier 1 kept,
+    # tier 2 still aggregated
+    fleet = FakeFleet(state, {"f0": "x", "f1": "x", "f2": "x"})
+    replies = fleet.replies(state, HierFedCEAParams())
+    for unusable in (np.zeros(8), np.full(8, np.nan)):
+        new, report = aggregate_round(state, replies, unusable, HierFedCEAParams())
+        assert report.global_update == "no-reference"
+        assert report.global_kept
+        assert_array_equal(new.global_tier["encoder/w"], state.global_tier["encoder/w"])
+        assert not np.array_equal(
+            new.cluster_tiers["x"]["head.w"], state.initial_cluster_tier["head.w"]
+        )
 
 
 # --------------------------------------------------------------------- tier 2
@@ -425,8 +433,8 @@ def test_trust_normalize_caps_a_boosting_attacker():
             )
         )
     moved = {}
-    for normalize in (False, True):
-        p = HierFedCEAParams(trust_normalize=normalize)
+    for normalize in (False, True):  # the norm bounds (core.bounds) off: normalisation alone
+        p = HierFedCEAParams(trust_normalize=normalize, bounds=InfluenceBounds(mode="off"))
         new, _ = aggregate_round(state, replies, g_ref, p)
         moved[normalize] = np.linalg.norm(
             new.global_tier["encoder/w"] - state.global_tier["encoder/w"]
