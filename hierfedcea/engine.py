@@ -7,19 +7,24 @@ strategy for its messages (standard ``Strategy.configure_train``), pushes all of
 pulls the replies, and hands each job its own replies (``aggregate_train``).  A job is any
 ``flwr.serverapp.strategy.Strategy``: our own strategies and Flower's stock ones alike.
 
-Faults stay local: a job whose strategy raises is marked failed (logged, recorded) and the
-others go on; replies that arrive after the round timeout are dropped for that round.
+Faults stay local: a round whose aggregation raises keeps the job's previous state (logged,
+in the round's record) and the job goes on (it is marked failed only after
+``max_failed_rounds`` such rounds in a row); a job whose ``configure_*`` raises is marked
+failed and the others go on.  Messages go through an :class:`~hierfedcea.exchange.Exchanger`
+(window per node, inactivity timeouts that do not count a node's cold start, late replies
+drained before the next round) and strategies see the round's nodes through a
+:class:`~hierfedcea.exchange.RoundGrid`, after a bounded wait for lost nodes
+(:class:`~hierfedcea.exchange.Fleet`).  Each round's record says, per facility, which replies
+were errors (and why), which timed out, which came late, and who was missing.
 """
 
 from __future__ import annotations
 
 import time
 import traceback
-from collections import deque
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from logging import ERROR, WARNING
-from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 from flwr.app import ArrayRecord, ConfigRecord, Message, MetricRecord
@@ -27,6 +32,8 @@ from flwr.serverapp import Grid
 from flwr.serverapp.strategy import Strategy
 from flwr.supercore import log
 
+from hierfedcea.checkpoint import Checkpointable, save_checkpoint
+from hierfedcea.exchange import Exchanger, ExchangeResult, Fleet, LateReply, RoundGrid
 from hierfedcea.results import JobRecorder, fleet_summary
 from hierfedcea.strategies.records import config_str, content_bytes, metrics_to_dict
 
@@ -35,17 +42,6 @@ __all__ = ["Checkpointable", "Job", "MultiplexRunner", "ReportingStrategy"]
 
 #: Metrics a facility's reply carries about the model it *received* (evaluated before training).
 EVAL_PREFIX = "eval."
-
-
-@runtime_checkable
-class Checkpointable(Protocol):
-    """A strategy whose whole state can be saved and restored."""
-
-    def save_state(self, directory: Path) -> None:
-        """Save the state under ``directory``."""
-
-    def load_state(self, directory: Path) -> int:
-        """Restore the state saved under ``directory``; return the last completed round."""
 
 
 @runtime_checkable
@@ -79,6 +75,9 @@ class Job:
     active_nodes : callable, optional
         ``f(round) -> set of node ids`` allowed to receive this job's messages that round
         (e.g. a facility that joins late); None: all nodes.
+    run_key : str
+        Identifies the run across a resume (sent as ``run-key``: a facility's store of
+        another run is not taken for this one's); "" sends none.
     """
 
     name: str
@@ -90,19 +89,35 @@ class Job:
     train_config: dict[str, Any] = field(default_factory=dict)
     evaluate_config: dict[str, Any] = field(default_factory=dict)
     active_nodes: Callable[[int], set[int] | None] | None = None
+    run_key: str = ""
     arrays: ArrayRecord = field(init=False)
     failed: str | None = field(default=None, init=False)
     start_round: int = field(default=1, init=False)
     last_summary: dict[str, float] = field(default_factory=dict, init=False)
+    checkpoint_round: int = field(default=0, init=False)
+    failed_rounds: int = field(default=0, init=False)
+    finished: bool = field(default=False, init=False)
 
     def __post_init__(self) -> None:
         self.arrays = self.initial_arrays
 
     def config_record(self, server_round: int, extra: dict[str, Any]) -> ConfigRecord:
-        """ConfigRecord for this job's messages of ``server_round``."""
-        return ConfigRecord(
-            {"job-index": self.index, "job-name": self.name, "server-round": server_round, **extra}
-        )
+        """ConfigRecord for this job's messages of ``server_round``.
+
+        Once the job has a checkpoint, ``checkpoint-round`` says which round it is of: a
+        facility keeps its own state of that round (and later ones) in its store, the state
+        a resumed run restarts from.
+        """
+        record: dict[str, Any] = {
+            "job-index": self.index,
+            "job-name": self.name,
+            "server-round": server_round,
+        }
+        if self.checkpoint_round:
+            record["checkpoint-round"] = self.checkpoint_round
+        if self.run_key:
+            record["run-key"] = self.run_key
+        return ConfigRecord({**record, **extra})
 
     def fail(self, stage: str, err: BaseException) -> None:
         """Mark the job failed; the run goes on with the other jobs."""
@@ -139,8 +154,21 @@ class MultiplexRunner:
         without the missing replies; every reply restarts it.
     pull_interval : float
         Seconds between polls for replies.
+    first_reply_timeout : float, optional
+        ``round_timeout`` while some node has never replied (its cold start); default
+        ``round_timeout``.
+    drain_timeout : float, optional
+        Longest wait, before a round, for late replies of earlier ones; default
+        ``round_timeout``.
+    node_wait : float
+        Seconds a round waits for nodes no longer connected before going on without them.
+    expected_nodes : int, optional
+        Nodes of the federation (default: those connected when the run starts).
+    max_failed_rounds : int
+        Consecutive rounds whose aggregation failed after which the job is marked failed.
     checkpoint_every : int
-        Save checkpointable strategies every this many rounds (0: only at the end).
+        Checkpoint every job (its arrays, and the state of a checkpointable strategy) every
+        this many rounds and after its last (0: only after its last).
     bytes_every : int
         Size every message every this many rounds, and in round 1 and the last.
     window : int
@@ -149,6 +177,9 @@ class MultiplexRunner:
         workers and keeps only the context that comes back last.
     progress : callable, optional
         ``f(round, max_round, jobs, seconds)`` called after each round (progress display).
+    exchanger : Exchanger, optional
+        One made already (e.g. used for identity queries before the run); it then sets the
+        timeouts, poll interval and window instead of the arguments above.
     """
 
     def __init__(
@@ -158,25 +189,47 @@ class MultiplexRunner:
         *,
         round_timeout: float = 600.0,
         pull_interval: float = 0.01,
+        first_reply_timeout: float | None = None,
+        drain_timeout: float | None = None,
+        node_wait: float = 0.0,
+        expected_nodes: int | None = None,
+        max_failed_rounds: int = 3,
         checkpoint_every: int = 10,
         bytes_every: int = 1,
         window: int = 1,
         progress: Callable[[int, int, Sequence[Job], float], None] | None = None,
+        exchanger: Exchanger | None = None,
     ) -> None:
         names = [j.name for j in jobs]
         if len(set(names)) != len(names):
             raise ValueError(f"job names must be unique. Found {names}")
+        if max_failed_rounds < 1:
+            raise ValueError(f"max_failed_rounds must be >= 1. Found {max_failed_rounds!r}")
         self.grid = grid
         self.jobs = list(jobs)
         self.round_timeout = round_timeout
         self.pull_interval = pull_interval
         self.checkpoint_every = checkpoint_every
         self.bytes_every = bytes_every
-        if window < 1:
-            raise ValueError(f"window must be >= 1. Found {window!r}")
-        self.window = window
+        self.max_failed_rounds = max_failed_rounds
+        self.exchanger = exchanger or Exchanger(
+            grid,
+            round_timeout=round_timeout,
+            first_reply_timeout=round_timeout
+            if first_reply_timeout is None
+            else first_reply_timeout,
+            drain_timeout=round_timeout if drain_timeout is None else drain_timeout,
+            pull_interval=pull_interval,
+            window=window,
+        )
+        self.window = self.exchanger.window
+        expected = len(list(grid.get_node_ids())) if expected_nodes is None else expected_nodes
+        self.fleet = Fleet(grid, expected, node_wait)
         self.progress = progress
         self._timing: dict[str, dict[str, float]] = {}
+        self._result = ExchangeResult()
+        self._late: list[LateReply] = []
+        self._missing: list[int] = []
 
     # ------------------------------------------------------------------ exchange
     def exchange(self, messages: Sequence[Message]) -> dict[str, Message]:
@@ -189,74 +242,21 @@ class MultiplexRunner:
         messages at once (1050 for 35 jobs of 30 facilities) only burns a core in that scan;
         and two messages of one node in flight can be run at once on two workers, each with a
         copy of the node's context, so one job's state update is lost: keep the window at 1.
-        Replies are pulled at ``pull_interval``, less often while many are pending.
-
-        Pushing sets each message's ``metadata.message_id``; a message the link refuses
-        (e.g. addressed to an unknown node) is logged and not waited for.
+        See :class:`~hierfedcea.exchange.Exchanger` for the timeouts.
 
         Returns
         -------
         dict
             ``{sent message id: reply}`` for the replies that arrived.
         """
-        queues: dict[int, deque[Message]] = {}
-        for m in messages:
-            queues.setdefault(m.metadata.dst_node_id, deque()).append(m)
-        pending: dict[str, int] = {}  # message id -> node id
-        refused: list[int] = []
-
-        def push(batch: list[Message]) -> None:
-            if not batch:
-                return
-            accepted = set(self.grid.push_messages(batch))
-            for m in batch:
-                if m.metadata.message_id in accepted:
-                    pending[m.metadata.message_id] = m.metadata.dst_node_id
-                else:
-                    refused.append(m.metadata.dst_node_id)
-
-        def take(node: int, count: int) -> list[Message]:
-            queue = queues.get(node)
-            out: list[Message] = []
-            while queue and len(out) < count:
-                out.append(queue.popleft())
-            return out
-
-        push([m for node in queues for m in take(node, self.window)])
-        replies: dict[str, Message] = {}
-        # an inactivity deadline: it moves on with every reply, so a long batch (a final
-        # evaluation of many jobs) is waited for as long as replies keep coming
-        deadline = time.monotonic() + self.round_timeout
-        while (pending or any(queues.values())) and time.monotonic() < deadline:
-            if not pending:  # every outstanding message was refused: push the next ones
-                push([m for node in queues for m in take(node, self.window)])
-                continue
-            refill: list[Message] = []
-            for reply in self.grid.pull_messages(list(pending)):
-                deadline = time.monotonic() + self.round_timeout
-                rid = reply.metadata.reply_to_message_id
-                replies[rid] = reply
-                node = pending.pop(rid, None)
-                if node is not None:
-                    refill.extend(take(node, 1))
-            push(refill)
-            if pending:
-                time.sleep(min(0.5, max(self.pull_interval, 2e-4 * len(pending))))
-        if refused:
-            log(WARNING, "the link refused %d messages (to nodes %s)", len(refused), refused[:10])
-        missing = len(pending) + sum(len(q) for q in queues.values())
-        if missing:
-            log(
-                WARNING,
-                "%d replies missing (none for %.0f s); going on",
-                missing,
-                self.round_timeout,
-            )
-        return replies
+        self._result = self.exchanger.exchange(messages)
+        return self._result.replies
 
     def _active(self, server_round: int) -> list[Job]:
         return [
-            j for j in self.jobs if not j.failed and j.start_round <= server_round <= j.num_rounds
+            j
+            for j in self.jobs
+            if not j.failed and not j.finished and j.start_round <= server_round <= j.num_rounds
         ]
 
     def _collect(
@@ -264,15 +264,23 @@ class MultiplexRunner:
         jobs: Sequence[Job],
         server_round: int,
         stage: str,
-        build: Callable[[Job], Iterable[Message]],
+        build: Callable[[Job, Grid], Iterable[Message]],
     ) -> tuple[dict[str, list[Message]], dict[str, list[Message]]]:
-        """Build each job's messages, exchange them all, and split replies by job."""
+        """Drain late replies, build each job's messages, exchange them, split replies by job.
+
+        Strategies build their messages against a :class:`~hierfedcea.exchange.RoundGrid` of
+        the nodes connected now (after a bounded wait for lost ones).
+        """
+        self._late = self.exchanger.drain()
+        nodes = self.fleet.connected()
+        self._missing = self.fleet.missing(nodes)
+        view = RoundGrid(self.grid, self.exchanger, nodes)
         sent: dict[str, list[Message]] = {}
         self._timing = {}
         for job in jobs:
             t0 = time.perf_counter()
             try:
-                msgs = list(build(job))
+                msgs = list(build(job, view))
             except Exception as err:  # one job's bug must not end the others
                 job.fail(f"configure_{stage}", err)
                 continue
@@ -292,19 +300,61 @@ class MultiplexRunner:
         }
         return sent, by_job
 
+    def _faults(
+        self, job: Job, sent: Sequence[Message], replies: Sequence[Message]
+    ) -> dict[str, Any]:
+        """The round's faults of ``job``, by facility (see the module docstring)."""
+        fac = self.exchanger.facility
+        mine = {id(m) for m in sent}
+        dst = {m.metadata.message_id: m.metadata.dst_node_id for m in sent}
+        errors = {
+            # the link's own error replies come from the link, not from the node
+            fac(dst.get(r.metadata.reply_to_message_id, r.metadata.src_node_id)): (
+                f"{r.error.code}: {r.error.reason}"
+            )
+            for r in replies
+            if r.has_error()
+        }
+        for m in self._result.refused:
+            if id(m) in mine:
+                errors[fac(m.metadata.dst_node_id)] = "refused by the link"
+        timeouts = sorted(
+            fac(m.metadata.dst_node_id) for m in self._result.timed_out if id(m) in mine
+        )
+        late: dict[str, int] = {}
+        lost: dict[str, int] = {}
+        for item in self._late:
+            config = (
+                item.message.content.config_records.get("config")
+                if item.message.has_content()
+                else None
+            )
+            if config_str(config, "job-name") != job.name:
+                continue
+            rnd = config.get("server-round", 0) if config is not None else 0
+            where = late if item.reply is not None else lost
+            where[fac(item.message.metadata.dst_node_id)] = int(rnd)  # type: ignore[arg-type]
+        return {
+            "errors": errors,
+            "timeouts": timeouts,
+            "late": late,
+            "lost": lost,
+            "missing": sorted(fac(n) for n in self._missing),
+        }
+
     # ------------------------------------------------------------------ rounds
     def run(self) -> None:
         """Run every job to its last round, then its final evaluation."""
         max_round = max((j.num_rounds for j in self.jobs), default=0)
-        first = min((j.start_round for j in self.jobs), default=1)
+        first = min((j.start_round for j in self.jobs if not j.finished), default=max_round + 1)
         for server_round in range(first, max_round + 1):
-            if not any(j.failed is None for j in self.jobs):
-                break  # every job failed: nothing left to run
+            if not any(j.failed is None and not j.finished for j in self.jobs):
+                break  # every job failed or was already done: nothing left to run
             t0 = time.perf_counter()
 
-            def build(job: Job, r: int = server_round) -> Iterable[Message]:
+            def build(job: Job, grid: Grid, r: int = server_round) -> Iterable[Message]:
                 return job.strategy.configure_train(
-                    r, job.arrays, job.config_record(r, job.train_config), self.grid
+                    r, job.arrays, job.config_record(r, job.train_config), grid
                 )
 
             sent, replies = self._collect(self._active(server_round), server_round, "train", build)
@@ -324,7 +374,7 @@ class MultiplexRunner:
         replies: list[Message],
         elapsed: float,
     ) -> None:
-        per_facility = {_facility_of(r): _metrics_of(r) for r in replies}
+        per_facility = {_facility_of(r): _metrics_of(r) for r in replies if not r.has_error()}
         sized = server_round in (1, job.num_rounds) or server_round % self.bytes_every == 0
         node_facility = {r.metadata.src_node_id: _facility_of(r) for r in replies}
         bytes_down = {
@@ -337,12 +387,22 @@ class MultiplexRunner:
         bytes_up = {
             _facility_of(r): content_bytes(r.content) for r in replies if sized and r.has_content()
         }
+        faults = self._faults(job, sent, replies)
         t0 = time.perf_counter()
+        error: str | None = None
+        arrays: ArrayRecord | None = None
+        metrics: MetricRecord | None = None
         try:
             arrays, metrics = job.strategy.aggregate_train(server_round, replies)
-        except Exception as err:
-            job.fail("aggregate_train", err)
-            return
+        except Exception as err:  # keep the previous state; the job goes on
+            error = f"{type(err).__name__}: {err}"
+            log(
+                ERROR,
+                "job %s round %d: aggregation failed, state kept:\n%s",
+                job.name,
+                server_round,
+                traceback.format_exc(),
+            )
         timing = {**self._timing.get(job.name, {}), "aggregate_s": time.perf_counter() - t0}
         if arrays is not None:
             job.arrays = arrays
@@ -352,7 +412,13 @@ class MultiplexRunner:
         }
         evals = {fid: e for fid, e in evals.items() if e}
         job.last_summary = fleet_summary(evals) if evals else job.last_summary
-        report = job.strategy.last_report() if isinstance(job.strategy, ReportingStrategy) else {}
+        report = (
+            job.strategy.last_report()
+            if error is None and isinstance(job.strategy, ReportingStrategy)
+            else {}
+        )
+        error = error or (report.get("error") or None)
+        job.failed_rounds = job.failed_rounds + 1 if error else 0
         job.recorder.append_round(
             {
                 "round": server_round,
@@ -362,6 +428,8 @@ class MultiplexRunner:
                 "facilities": per_facility,
                 "aggregated": metrics_to_dict(metrics) if isinstance(metrics, MetricRecord) else {},
                 "strategy": report,
+                "aggregation_error": error,
+                "faults": faults,
                 "messages_sent": len(sent),
                 "replies": len(replies),
                 "bytes_down": bytes_down,
@@ -371,51 +439,60 @@ class MultiplexRunner:
                 "ended_at": time.time(),
             }
         )
-        due = self.checkpoint_every and (
-            server_round % self.checkpoint_every == 0 or server_round == job.num_rounds
-        )
-        if due and isinstance(job.strategy, Checkpointable):
-            self._checkpoint(job)
+        if job.failed_rounds >= self.max_failed_rounds:
+            job.fail(
+                "aggregate_train",
+                RuntimeError(f"{job.failed_rounds} rounds in a row failed; last: {error}"),
+            )
+            return
+        due = self.checkpoint_every and server_round % self.checkpoint_every == 0
+        if due or server_round == job.num_rounds:
+            self._checkpoint(job, server_round)
 
-    def _checkpoint(self, job: Job) -> None:
-        """Save a checkpointable strategy's state; a failure is logged, not fatal."""
-        assert isinstance(job.strategy, Checkpointable)
+    def _checkpoint(self, job: Job, server_round: int) -> None:
+        """Checkpoint ``job`` after ``server_round``; a failure is logged, not fatal."""
         try:
-            job.strategy.save_state(job.recorder.directory / "checkpoint")
+            save_checkpoint(
+                job.recorder.directory / "checkpoint", server_round, job.arrays, job.strategy
+            )
         except OSError as err:
             log(WARNING, "job %s: checkpoint failed (%s); the run goes on", job.name, err)
+            return
+        job.checkpoint_round = server_round
 
     def _final_evaluation(self, max_round: int) -> None:
         final_round = max_round + 1
         sent, replies = self._collect(
-            [j for j in self.jobs if not j.failed],
+            [j for j in self.jobs if not j.failed and not j.finished],
             final_round,
             "evaluate",
-            lambda job: job.strategy.configure_evaluate(
+            lambda job, grid: job.strategy.configure_evaluate(
                 job.num_rounds,
                 job.arrays,
                 job.config_record(job.num_rounds, job.evaluate_config),
-                self.grid,
+                grid,
             ),
         )
         for job in self.jobs:
             if job.name not in sent:
                 continue
-            per_facility = {_facility_of(r): _metrics_of(r) for r in replies[job.name]}
+            good = [r for r in replies[job.name] if not r.has_error()]
+            per_facility = {_facility_of(r): _metrics_of(r) for r in good}
+            faults = self._faults(job, sent[job.name], replies[job.name])
             try:
                 aggregated = job.strategy.aggregate_evaluate(job.num_rounds, replies[job.name])
             except Exception as err:
                 job.fail("aggregate_evaluate", err)
                 continue
-            if isinstance(job.strategy, Checkpointable):
-                self._checkpoint(job)
             job.recorder.write_final(
                 {
                     "rounds": job.num_rounds,
                     "facilities": per_facility,
                     "fleet": fleet_summary(per_facility),
                     "aggregated": metrics_to_dict(aggregated) if aggregated is not None else {},
-                    "missing_replies": len(sent[job.name]) - len(replies[job.name]),
+                    "missing_replies": len(sent[job.name]) - len(good),
+                    "faults": faults,
                 }
             )
+            job.finished = True
             job.recorder.close()

@@ -1,11 +1,18 @@
 """Launch ``flwr run`` simulations on a private, loopback SuperLink that we stop by pid.
 
-``flwr run`` starts a detached local SuperLink that outlives the run (DESIGN section 9).
+``flwr run`` starts a detached local SuperLink that outlives the run.
 :class:`LocalSuperLink` starts that SuperLink itself — the same command ``flwr`` would run,
 on ports of our choosing and under a ``FLWR_HOME`` of our choosing — so that ``flwr run``
 finds it already up and uses it, and we can stop exactly the process we started.
 :func:`flwr_run` then runs the app with runtime dependency installation disabled (so nothing
 is downloaded at run time) and a TOML file of run-config overrides.
+
+Exit codes tell the truth: ``flwr run --stream`` exits 0 when the ServerApp is killed (and
+without ``--stream`` whatever happens), so after it returns the run's status is read from
+the SuperLink (:mod:`hierfedcea.flwr_cli`) and a run that did not complete gives a non-zero
+code.  A run configuration is validated before the SuperLink starts.  Stopping ends the
+SuperLink's process group and then every process that carries this launch's tag in its
+environment (:mod:`hierfedcea.processes`: Ray's agents leave the group).
 """
 
 from __future__ import annotations
@@ -27,7 +34,9 @@ from types import TracebackType
 from typing import TextIO
 
 from hierfedcea.config import toml_scalar
-from hierfedcea.errors import HierFedCEAError
+from hierfedcea.errors import ConfigError, HierFedCEAError
+from hierfedcea.flwr_cli import check_flwr_run, list_runs, run_failures, wait_finished
+from hierfedcea.processes import TAG_VARIABLE, end_tagged, new_tag
 
 __all__ = [
     "LocalSuperLink",
@@ -96,6 +105,7 @@ class LocalSuperLink:
     http_port: int = 0
     control_port: int = 0
     process: subprocess.Popen[bytes] | None = field(default=None, init=False, repr=False)
+    tag: str = field(default_factory=new_tag, init=False)
 
     def __post_init__(self) -> None:
         self.flwr_home = Path(self.flwr_home).resolve()
@@ -104,8 +114,10 @@ class LocalSuperLink:
 
     @property
     def env(self) -> dict[str, str]:
-        """Environment for ``flwr`` commands that should use this SuperLink."""
-        return flwr_env(self.flwr_home, self.http_port, self.control_port)
+        """Environment for ``flwr`` commands that should use this SuperLink (tagged)."""
+        env = flwr_env(self.flwr_home, self.http_port, self.control_port)
+        env[TAG_VARIABLE] = self.tag
+        return env
 
     @property
     def log_file(self) -> Path:
@@ -162,21 +174,38 @@ class LocalSuperLink:
         raise HierFedCEAError(f"flower-superlink did not become healthy in {_STARTUP_TIMEOUT_S} s")
 
     def stop(self) -> None:
-        """Stop the SuperLink's process group (the pid we started), politely then firmly."""
-        if self.process is None or self.process.poll() is not None:
-            return
-        pgid = self.process.pid  # start_new_session: the group id is the pid we started
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(pgid, signal.SIGTERM)
-        try:
-            self.process.wait(timeout=15)
-        except subprocess.TimeoutExpired:
+        """Stop the SuperLink's process group, then every process carrying our tag.
+
+        The group (the pid we started: ``start_new_session``) holds the SuperLink, its
+        SuperExec and the simulation; Ray's agents may have left it, so whatever carries
+        this launch's tag is ended too (:func:`hierfedcea.processes.end_tagged`).
+        """
+        if self.process is not None and self.process.poll() is None:
+            pgid = self.process.pid
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(pgid, signal.SIGTERM)
+            try:
+                self.process.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(pgid, signal.SIGKILL)
+                self.process.wait(timeout=15)
+            # children (superexec, simulation) share the group; make sure none is left
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(pgid, signal.SIGKILL)
-            self.process.wait(timeout=15)
-        # children (superexec, simulation) share the group; make sure none is left
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(pgid, signal.SIGKILL)
+        end_tagged(self.tag)
+
+    def run_failures(self, run_ids: Sequence[str] | None = None) -> list[str]:
+        """Why runs on this SuperLink did not complete (empty: all completed).
+
+        Waits for them to finish first (a ``flwr run`` without ``--stream`` returns at once).
+        """
+        flwr = console_script("flwr")
+        return run_failures(wait_finished(self.env, flwr, run_ids))
+
+    def run_ids(self) -> list[str]:
+        """Ids of the runs this SuperLink knows."""
+        return [str(r.get("run-id")) for r in list_runs(self.env, console_script("flwr"))]
 
     def __enter__(self) -> LocalSuperLink:
         return self.start()
@@ -208,7 +237,10 @@ def flwr_run(
     log_path: Path | None = None,
     echo: bool = True,
 ) -> int:
-    """Run ``flwr run <app_dir> --stream`` against ``superlink``; return its exit code.
+    """Run ``flwr run <app_dir> --stream`` against ``superlink``; return an exit code.
+
+    The code is ``flwr run``'s, or 1 if it was 0 but the run did not complete (the
+    ServerApp raised or was killed; the reason is written to the log).
 
     Parameters
     ----------
@@ -245,6 +277,7 @@ def flwr_run(
         "--run-config",
         str(overrides),
     ]
+    before = set(superlink.run_ids())
     with _maybe_open(log_path) as log:
         proc = subprocess.Popen(
             command,
@@ -262,7 +295,17 @@ def flwr_run(
                 sys.stdout.flush()
             if log is not None:
                 log.write(line)
-        return proc.wait()
+        code = proc.wait()
+        if code != 0:
+            return code
+        new = [r for r in superlink.run_ids() if r not in before]
+        failures = superlink.run_failures(new) if new else ["no run was started"]
+        for line in failures:
+            message = f"hierfedcea.launch: {line}\n"
+            sys.stderr.write(message)
+            if log is not None:
+                log.write(message)
+        return 1 if failures else 0
 
 
 @contextlib.contextmanager
@@ -278,10 +321,12 @@ def _maybe_open(path: Path | None) -> Iterator[TextIO | None]:
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m hierfedcea.launch <command ...>``: run a command against a private SuperLink.
 
-    Starts a simulation SuperLink on free loopback ports under a temporary ``FLWR_HOME``
-    (or ``$HIERFEDCEA_FLWR_HOME``), runs ``command`` with the environment that makes
-    ``flwr`` use it (and never install dependencies at run time), then stops the SuperLink
-    by its pid. Returns the command's exit code.
+    A ``flwr run`` of this app has its run configuration validated first (exit 2 on a bad
+    one, before anything starts).  Then a simulation SuperLink is started on free loopback
+    ports under a temporary ``FLWR_HOME`` (or ``$HIERFEDCEA_FLWR_HOME``), ``command`` runs
+    with the environment that makes ``flwr`` use it (and never install dependencies at run
+    time), and everything is stopped — on SIGINT / SIGTERM too.  Returns the command's exit
+    code, or 1 if it was 0 but a run on the SuperLink did not complete.
     """
     import tempfile
 
@@ -289,18 +334,56 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args:
         print("usage: python -m hierfedcea.launch <command ...>", file=sys.stderr)
         return 2
+    if args[0] == "flwr":
+        args[0] = console_script("flwr")
+    try:
+        check_flwr_run(args)
+    except ConfigError as err:
+        print(f"hierfedcea.launch: refused before starting: {err}", file=sys.stderr)
+        return 2
     home_env = os.environ.get("HIERFEDCEA_FLWR_HOME")
     with contextlib.ExitStack() as stack:
+        stack.enter_context(_signals_raise())
         home = (
             Path(home_env)
             if home_env
             else Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="flwr-home-")))
         )
         link = stack.enter_context(LocalSuperLink(home))
-        if args[0] == "flwr":
-            args[0] = console_script("flwr")
-        proc = subprocess.run(args, env=link.env, check=False)
-        return proc.returncode
+        try:
+            proc = subprocess.run(args, env=link.env, check=False)
+        except _Stopped as stop:
+            print(f"hierfedcea.launch: stopped by signal {stop.signum}", file=sys.stderr)
+            return 128 + stop.signum
+        if proc.returncode != 0:
+            return proc.returncode
+        failures = link.run_failures()
+        for line in failures:
+            print(f"hierfedcea.launch: {line}", file=sys.stderr)
+        return 1 if failures else 0
+
+
+class _Stopped(BaseException):
+    """SIGINT / SIGTERM arrived: unwind, stopping everything on the way."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+@contextlib.contextmanager
+def _signals_raise() -> Iterator[None]:
+    """While inside, SIGINT and SIGTERM raise :class:`_Stopped` (so ``with`` blocks clean up)."""
+
+    def handler(signum: int, frame: object) -> None:
+        raise _Stopped(signum)
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 if __name__ == "__main__":

@@ -4,13 +4,17 @@ It reads the run configuration (:func:`hierfedcea.config.from_run_config`), chec
 the federation has exactly ``num-facilities`` SuperNodes, tunes the Grid's poll interval,
 builds one job per entry of ``jobs`` (or one job), runs them in lockstep with
 :class:`hierfedcea.engine.MultiplexRunner`, and writes per-round and final JSON under
-``output-dir``.
+``output-dir``.  With ``resume`` it continues the run already there
+(:mod:`hierfedcea.resume`); without, it refuses an ``output-dir`` that holds one.  If any job
+failed it raises after writing everything, so that the run itself is marked failed (and
+``flwr run``, the launcher and the entry points exit non-zero).
 """
 
 from __future__ import annotations
 
 import json
 import time
+import uuid
 from collections.abc import Callable
 from logging import INFO
 from pathlib import Path
@@ -22,9 +26,11 @@ from flwr.supercore import log
 from hierfedcea.clients.facility import facility_of
 from hierfedcea.config import RunConfig, from_run_config, to_run_config
 from hierfedcea.engine import Job, MultiplexRunner
-from hierfedcea.errors import ConfigError
+from hierfedcea.errors import ConfigError, HierFedCEAError
+from hierfedcea.exchange import Exchanger
 from hierfedcea.progress import RoundPrinter
 from hierfedcea.results import JobRecorder, atomic_write_json
+from hierfedcea.resume import check_output_dir, restore_job
 from hierfedcea.strategies.records import FACILITY_RECORD, config_str
 from hierfedcea.strategies.registry import build_strategy
 
@@ -67,8 +73,12 @@ def _wait_for_nodes(grid: Grid, expected: int, wait_s: float) -> list[int]:
     return nodes
 
 
-def identify_nodes(grid: Grid, nodes: list[int], timeout: float) -> dict[str, int]:
-    """Ask every node which facility it is: ``{facility id: node id}``."""
+def identify_nodes(exchanger: Exchanger, nodes: list[int]) -> dict[str, int]:
+    """Ask every node which facility it is: ``{facility id: node id}``.
+
+    The queries go through ``exchanger``: a node's first message may pay its cold start
+    (``first_reply_timeout``).
+    """
     queries = [
         Message(
             content=RecordDict({"config": ConfigRecord({"job-index": 0, "server-round": 0})}),
@@ -78,7 +88,7 @@ def identify_nodes(grid: Grid, nodes: list[int], timeout: float) -> dict[str, in
         for n in nodes
     ]
     found: dict[str, int] = {}
-    for reply in grid.send_and_receive(queries, timeout=timeout):
+    for reply in exchanger.exchange(queries).replies.values():
         if reply.has_error() or not reply.has_content():
             continue
         fid = config_str(reply.content.config_records.get(FACILITY_RECORD), "facility-id")
@@ -130,41 +140,60 @@ def run_jobs(
             )
     nodes = _wait_for_nodes(grid, cfg.fleet.num_facilities, node_wait_s)
     root = output_root(cfg)
+    check_output_dir(root, cfg.resume)
     root.mkdir(parents=True, exist_ok=True)
     names = [given or job_name(c) for given, c in entries]
     if len(set(names)) != len(names):
         names = [f"{n}-j{i}" for i, n in enumerate(names)]
-    identities = (
-        identify_nodes(grid, nodes, cfg.engine.round_timeout)
-        if any(c.coldstart.facility >= 0 for c in jobs_cfg)
-        else {}
+    e = cfg.engine
+    exchanger = Exchanger(
+        grid,
+        round_timeout=e.round_timeout,
+        first_reply_timeout=e.first_reply_timeout,
+        drain_timeout=e.drain_timeout,
+        pull_interval=e.pull_interval,
+        window=e.window,
     )
+    identities = (
+        identify_nodes(exchanger, nodes) if any(c.coldstart.facility >= 0 for c in jobs_cfg) else {}
+    )
+    run_key = uuid.uuid4().hex  # kept from config.json by a resume
     jobs = []
     for index, (name, job_cfg) in enumerate(zip(names, jobs_cfg, strict=True)):
         strategy, initial = build_strategy(job_cfg, len(nodes))
         recorder = JobRecorder(root / name if len(jobs_cfg) > 1 else root)
-        recorder.write_config({"run_config": to_run_config(job_cfg), "job": name, "index": index})
-        jobs.append(
-            Job(
-                name=name,
-                index=index,
-                strategy=strategy,
-                initial_arrays=initial,
-                num_rounds=job_cfg.num_server_rounds,
-                recorder=recorder,
-                active_nodes=_late_joiner(job_cfg, nodes, identities),
-            )
+        job = Job(
+            name=name,
+            index=index,
+            strategy=strategy,
+            initial_arrays=initial,
+            num_rounds=job_cfg.num_server_rounds,
+            recorder=recorder,
+            active_nodes=_late_joiner(job_cfg, nodes, identities),
+            run_key=run_key,
         )
+        if cfg.resume:
+            restore_job(job, to_run_config(job_cfg))
+        recorder.write_config(
+            {
+                "run_config": to_run_config(job_cfg),
+                "job": name,
+                "index": index,
+                "run_key": job.run_key,
+            }
+        )
+        jobs.append(job)
     log(INFO, "hierfedcea: %d job(s), %d facilities, writing to %s", len(jobs), len(nodes), root)
     printer = RoundPrinter(echo=echo)
     runner = MultiplexRunner(
         grid,
         jobs,
-        round_timeout=cfg.engine.round_timeout,
-        pull_interval=cfg.engine.pull_interval,
-        checkpoint_every=cfg.engine.checkpoint_every,
-        bytes_every=cfg.engine.bytes_every,
-        window=cfg.engine.window,
+        exchanger=exchanger,
+        expected_nodes=cfg.fleet.num_facilities,
+        node_wait=e.node_wait,
+        max_failed_rounds=e.max_failed_rounds,
+        checkpoint_every=e.checkpoint_every,
+        bytes_every=e.bytes_every,
         progress=printer,
     )
     t0 = time.perf_counter()
@@ -177,6 +206,9 @@ def run_jobs(
     printer.final(jobs)
     if echo:
         print(json.dumps({"output_dir": str(root), **summary}, default=str), flush=True)
+    failed = {j.name: j.failed for j in jobs if j.failed}
+    if failed:
+        raise HierFedCEAError(f"{len(failed)} of {len(jobs)} jobs failed: {failed}")
     return root
 
 

@@ -36,10 +36,16 @@ def echo_client(msg: Message, context: Context) -> Message:
 
 
 class Exploding(FedAvg):
+    """Raises in the given rounds' aggregation (every round if none given)."""
+
+    def __init__(self, *args, rounds: tuple[int, ...] = (), **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.rounds = rounds
+
     def aggregate_train(
         self, server_round: int, replies: Iterable[Message]
     ) -> tuple[ArrayRecord | None, MetricRecord | None]:
-        if server_round == 2:
+        if not self.rounds or server_round in self.rounds:
             raise RuntimeError("boom")
         return super().aggregate_train(server_round, replies)
 
@@ -84,19 +90,37 @@ def test_jobs_run_in_lockstep_and_write_their_outputs(tmp_path):
     assert len(per_round) == 4 * 3 + 4 * 2
 
 
-def test_a_failing_job_is_recorded_and_the_others_finish(tmp_path):
+def test_a_failed_aggregation_keeps_the_state_and_the_job_goes_on(tmp_path):
     grid = InProcessGrid(echo_client, num_nodes=3)
     jobs = [
         make_job(tmp_path, "ok", 0, FedAvg(min_available_nodes=3), rounds=3),
-        make_job(tmp_path, "bad", 1, Exploding(min_available_nodes=3), rounds=3),
+        make_job(tmp_path, "bad", 1, Exploding(min_available_nodes=3, rounds=(2,)), rounds=3),
     ]
     MultiplexRunner(grid, jobs).run()
-    assert jobs[1].failed is not None
-    assert "boom" in jobs[1].failed
     assert jobs[0].failed is None
-    assert len(read_rounds(tmp_path / "ok")) == 3
+    assert jobs[1].failed is None
+    rounds = read_rounds(tmp_path / "bad")
+    assert [r["round"] for r in rounds] == [1, 2, 3]
+    assert [r["aggregation_error"] for r in rounds] == [None, "RuntimeError: boom", None]
+    # round 2 moved nothing: +2 per aggregated round (job index 1), two of three aggregated
+    np.testing.assert_allclose(record_to_arrays(jobs[1].arrays)["global/w"], [4.0] * 3)
+    np.testing.assert_allclose(record_to_arrays(jobs[0].arrays)["global/w"], [3.0] * 3)
+    assert "failed" not in read_final(tmp_path / "bad")
+
+
+def test_a_job_whose_aggregation_always_fails_is_failed_and_the_others_finish(tmp_path):
+    grid = InProcessGrid(echo_client, num_nodes=3)
+    jobs = [
+        make_job(tmp_path, "ok", 0, FedAvg(min_available_nodes=3), rounds=4),
+        make_job(tmp_path, "bad", 1, Exploding(min_available_nodes=3), rounds=4),
+    ]
+    MultiplexRunner(grid, jobs, max_failed_rounds=2).run()
+    assert jobs[1].failed is not None
+    assert "2 rounds in a row" in jobs[1].failed
+    assert jobs[0].failed is None
+    assert len(read_rounds(tmp_path / "ok")) == 4
     assert "failed" in read_final(tmp_path / "bad")
-    assert len(read_rounds(tmp_path / "bad")) == 1
+    assert len(read_rounds(tmp_path / "bad")) == 2
 
 
 def test_replies_lost_in_transit_do_not_stall_the_round(tmp_path):
@@ -130,6 +154,8 @@ def test_config_record_carries_the_job():
     record = job.config_record(5, {"x": 1})
     assert dict(record) == {"job-index": 3, "job-name": "n", "server-round": 5, "x": 1}
     assert isinstance(record, ConfigRecord)
+    job.checkpoint_round = 4  # once checkpointed, facilities are told which round it is of
+    assert job.config_record(5, {})["checkpoint-round"] == 4
 
 
 class CountingGrid(InProcessGrid):

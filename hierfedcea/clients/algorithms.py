@@ -21,6 +21,7 @@ import numpy as np
 from flwr.app import ArrayRecord, Context, Message, MetricRecord, RecordDict
 from numpy.typing import NDArray
 
+from hierfedcea.clients.durable import DurableState, durable_state
 from hierfedcea.clients.facility import (
     FacilityData,
     evaluate_model,
@@ -90,6 +91,39 @@ class Call:
     def tier_map(self) -> TierMap:
         """The method's tier map."""
         return tier_map_for(self.cfg)
+
+    def _config_value(self, key: str, default: Any) -> Any:
+        config = self.msg.content.config_records.get("config")
+        return config.get(key, default) if config is not None else default
+
+    def durable(self) -> DurableState | None:
+        """The facility's versioned state store for this job (None: ``context.state`` only)."""
+        name = str(self._config_value("job-name", "")) or f"job{self.job}"
+        return durable_state(
+            self.context.node_config,
+            self.cfg.output_dir,
+            self.context.run_id,
+            facility_of(self.cfg, self.index).facility_id,
+            name,
+        )
+
+    def load_state(self, *, final: bool = False) -> FacilityState:
+        """The facility's state before this round (after round ``server-round``: ``final``)."""
+        store = self.durable()
+        if store is None:
+            return load_state(self.context, self.job)
+        up_to = self.server_round if final else self.server_round - 1
+        found = store.load(up_to, str(self._config_value("run-key", "")))
+        return found if found is not None else FacilityState()
+
+    def save_state(self, fs: FacilityState) -> None:
+        """Store ``fs`` as the facility's state after this round."""
+        store = self.durable()
+        if store is None:
+            save_state(self.context, self.job, fs)
+            return
+        keep_from = int(self._config_value("checkpoint-round", 0))
+        store.save(fs, self.server_round, keep_from, str(self._config_value("run-key", "")))
 
     @property
     def proximal_mu(self) -> float:
@@ -184,6 +218,14 @@ def _attackers(num_facilities: int, fraction: float, seed: int) -> frozenset[int
     return frozenset(int(i) for i in rng.permutation(num_facilities)[:count])
 
 
+def is_attacker(call: Call) -> bool:
+    """Whether this facility is one of the job's Byzantine facilities (``attack.*``)."""
+    attack = call.cfg.attack
+    return attack.kind != "none" and call.index in _attackers(
+        call.cfg.fleet.num_facilities, attack.fraction, call.cfg.seed
+    )
+
+
 # ---------------------------------------------------------------------------- tiered
 class TieredClient:
     """HierFedCEA, FedAvg, FedProx, FedPer, Local-Only and the robust-aggregation baselines."""
@@ -229,7 +271,7 @@ class TieredClient:
     def train(self, call: Call) -> RecordDict:
         """Handle a TRAIN message."""
         t0 = time.perf_counter()
-        fs = load_state(call.context, call.job)
+        fs = call.load_state()
         received = received_parameters(call.msg.content.array_records["arrays"])
         data = local_data(call)
         metrics: dict[str, float] = {}
@@ -253,7 +295,7 @@ class TieredClient:
         fs.local_steps += result.steps
         fs.rounds += 1
         fs.ledger = result.ledger
-        save_state(call.context, call.job, fs)
+        call.save_state(fs)
         arrays = self._reply_arrays(call, received, new)
         metrics.update(self._train_metrics(call, data.num_train, fs, result))
         metrics["client-seconds"] = time.perf_counter() - t0
@@ -262,9 +304,7 @@ class TieredClient:
     def _reply_arrays(self, call: Call, received: Arrays, new: Mapping[str, Any]) -> ArrayRecord:
         record = shared_record(new, call.tier_map)
         attack = call.cfg.attack
-        if attack.kind == "none" or call.index not in _attackers(
-            call.cfg.fleet.num_facilities, attack.fraction, call.cfg.seed
-        ):
+        if not is_attacker(call):
             return record
         keys = {record_key(call.tier_map.tier_of(n), n): n for n in received}
         sent = {k: np.asarray(received[n]) for k, n in keys.items()}
@@ -275,8 +315,9 @@ class TieredClient:
     def _train_metrics(
         self, call: Call, n: int, fs: FacilityState, result: LocalTrainResult
     ) -> dict[str, float]:
+        lie = call.cfg.attack.num_examples_factor if is_attacker(call) else 1.0
         out = {
-            "num-examples": float(n),
+            "num-examples": float(n) * lie,
             "local-steps": float(fs.local_steps),
             "train-loss": float(result.mean_loss),
             "facility-index": float(call.index),
@@ -307,7 +348,7 @@ class TieredClient:
     def evaluate(self, call: Call) -> RecordDict:
         """Handle the final EVALUATE message: the deployed model over the long horizon."""
         t0 = time.perf_counter()
-        fs = load_state(call.context, call.job)
+        fs = call.load_state(final=True)
         received = received_parameters(call.msg.content.array_records["arrays"])
         data = local_data(call)
         model = self.final_model(call, fs, received)
@@ -353,6 +394,6 @@ class TieredClient:
                 ledger=fs.ledger,
             )
             fs.ledger = result.ledger
-            save_state(call.context, call.job, fs)
+            call.save_state(fs)
             model = dict(state_arrays(trainer.model))
         return model

@@ -21,14 +21,15 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from hierfedcea.errors import ConfigError
-from hierfedcea.experiments.runner import RunnerOptions, execute
+from hierfedcea.errors import ConfigError, HierFedCEAError
+from hierfedcea.experiments.runner import RunnerOptions, execute, read_manifest
 from hierfedcea.experiments.spec import ExperimentSpec, Plan, plan_jobs, spec_from_mapping
 
 __all__ = ["ExperimentsConfig", "load_plan", "main"]
@@ -99,18 +100,40 @@ def load_plan(raw: Mapping[str, Any]) -> tuple[ExperimentsConfig, list[Experimen
     return settings, specs, plan_jobs(specs)
 
 
+def _failures(manifest: Mapping[str, Any]) -> list[str]:
+    """``<job>: <status>`` for every planned job that is not done."""
+    return [
+        f"{name}: {entry.get('status')}"
+        for name, entry in (manifest.get("jobs") or {}).items()
+        if entry.get("status") != "done"
+    ]
+
+
 def run(raw: Mapping[str, Any]) -> dict[str, Any]:
-    """Everything the command does, on a composed configuration; returns the final record."""
+    """Everything the command does, on a composed configuration; returns the final record.
+
+    Its ``failures`` list the runs that failed and the jobs that are not done; the
+    summaries and the report are still written from what there is.
+    """
     settings, specs, plan = load_plan(raw)
     out = Path(settings.output_dir).expanduser().resolve()
     t0 = time.perf_counter()
+    failures: list[str] = []
     if settings.run:
-        execute(plan, out, profile=settings.profile, options=settings.runner_options())
+        try:
+            manifest = execute(
+                plan, out, profile=settings.profile, options=settings.runner_options()
+            )
+        except HierFedCEAError as err:
+            failures.append(str(err))
+            manifest = read_manifest(out)
+        failures += _failures(manifest)
     record: dict[str, Any] = {
         "output_dir": str(out),
         "profile": settings.profile,
         "experiments": [s.name for s in specs],
         "jobs": len(plan.jobs),
+        "failures": failures,
     }
     if settings.summarize:
         from hierfedcea.experiments.summarize import summarize
@@ -137,6 +160,10 @@ def main() -> None:
             raise ConfigError(f"expected a mapping config. Found {type(raw).__name__}")
         record = run({str(k): v for k, v in raw.items() if k != "hydra"})
         print(json.dumps(record), flush=True)
+        if record["failures"]:
+            for line in record["failures"]:
+                print(f"hierfedcea-experiments: {line}", file=sys.stderr)
+            raise SystemExit(1)
 
     os.environ.setdefault("HYDRA_FULL_ERROR", "1")
     _app()

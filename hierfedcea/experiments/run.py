@@ -31,6 +31,7 @@ from hierfedcea.config import (
 )
 from hierfedcea.errors import ConfigError, HierFedCEAError
 from hierfedcea.launch import LocalSuperLink, flwr_run
+from hierfedcea.resume import check_output_dir
 
 __all__ = ["APP_DIR", "CONF_DIR", "main", "run_federated"]
 
@@ -45,14 +46,18 @@ def run_federated(cfg: RunConfig, launch: LaunchConfig, *, output_dir: Path) -> 
 
     Raises
     ------
+    ConfigError
+        Before anything starts: ``output_dir`` holds a run and ``cfg.resume`` is false.
     HierFedCEAError
-        If ``flwr run`` fails (its log is in ``output_dir / "flwr-run.log"``).
+        If ``flwr run`` fails or the run did not complete (the ServerApp raised, a job
+        failed, the run died; its log is in ``output_dir / "flwr-run.log"``).
     """
     if cfg.strategy.name in NON_FEDERATED_METHODS:
         raise ConfigError(
             f"{cfg.strategy.name!r} is not federated; run it with hierfedcea.experiments.pooled"
         )
     output_dir = output_dir.resolve()
+    check_output_dir(output_dir, cfg.resume)  # before anything starts
     output_dir.mkdir(parents=True, exist_ok=True)
     cfg = dataclasses.replace(cfg, output_dir=str(output_dir))
     with (

@@ -31,23 +31,30 @@ __all__ = ["STRATEGY_BUILDERS", "build_strategy", "initial_model"]
 Builder = Callable[[RunConfig, int], Strategy]
 
 
+#: Nodes a strategy waits for before sampling. The engine gives strategies the round's
+#: connected nodes after its own, bounded wait for missing ones (``engine.node-wait``;
+#: :class:`hierfedcea.exchange.Fleet`): a strategy that waited for the whole federation
+#: itself, as Flower's ``sample_nodes`` does, would wait forever for a lost SuperNode.
+MIN_NODES = 1
+
+
 def _flower(cls: type[FedAvg], num_nodes: int, **extra: Any) -> Strategy:
     """One of Flower's FedAvg-family strategies: every node trains and evaluates each round."""
     return cls(
         fraction_train=1.0,
         fraction_evaluate=1.0,
-        min_train_nodes=num_nodes,
-        min_evaluate_nodes=num_nodes,
-        min_available_nodes=num_nodes,
+        min_train_nodes=MIN_NODES,
+        min_evaluate_nodes=MIN_NODES,
+        min_available_nodes=MIN_NODES,
         **extra,
     )
 
 
 def _hierfedcea(cfg: RunConfig, num_nodes: int) -> Strategy:
-    params = cfg.strategy.hierfedcea_params(cfg.training.prox_mu)
+    params = cfg.strategy.hierfedcea_params(cfg.training.prox_mu, cfg.bounds)
     reference = PhysicsReference.from_config(cfg, tier_map_for(cfg)) if params.trust else None
     return HierFedCEA(
-        tier_map_for(cfg), reference=reference, params=params, min_available_nodes=num_nodes
+        tier_map_for(cfg), reference=reference, params=params, min_available_nodes=MIN_NODES
     )
 
 
@@ -57,8 +64,8 @@ STRATEGY_BUILDERS: dict[str, Builder] = {
     "fedprox": lambda cfg, n: _flower(FedProx, n, proximal_mu=cfg.training.prox_mu),
     "fedper": lambda cfg, n: _flower(FedAvg, n),
     "perfedavg": lambda cfg, n: _flower(FedAvg, n),
-    "scaffold": lambda cfg, n: Scaffold(min_available_nodes=n),
-    "local": lambda cfg, n: LocalOnly(min_available_nodes=n),
+    "scaffold": lambda cfg, n: Scaffold(min_available_nodes=MIN_NODES),
+    "local": lambda cfg, n: LocalOnly(min_available_nodes=MIN_NODES),
     "krum": lambda cfg, n: _flower(Krum, n, num_malicious_nodes=cfg.strategy.krum_byzantine),
     "fedmedian": lambda cfg, n: _flower(FedMedian, n),
     "fedtrimmedavg": lambda cfg, n: _flower(FedTrimmedAvg, n, beta=cfg.strategy.trim_beta),

@@ -15,8 +15,10 @@ with ``w_k = n_k / Σ n`` (the paper uses the unweighted mean; example weights m
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterable, Mapping, Sequence
 from logging import INFO, WARNING
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -39,6 +41,8 @@ CONTROL_RECORD = "scaffold-c"
 DELTA_CONTROL_RECORD = "scaffold-dc"
 
 Arrays = dict[str, NDArray[Any]]
+
+_STATE_FILE = "scaffold-state.npz"
 
 
 def scaffold_update(
@@ -108,6 +112,7 @@ class Scaffold(Strategy):
         self.use_control_variates = use_control_variates
         self.control: Arrays | None = None
         self.num_total = 0
+        self.round = 0
 
     def summary(self) -> None:
         """Log the configuration."""
@@ -152,6 +157,7 @@ class Scaffold(Strategy):
     ) -> tuple[ArrayRecord | None, MetricRecord | None]:
         """Set x to the weighted mean of y_k and c += |S|/N mean Δc_k; skip bad replies."""
         assert self.control is not None
+        self.round = server_round
         ys, dcs, ns, contents = [], [], [], []
         for msg in replies:
             if msg.has_error():
@@ -201,6 +207,29 @@ class Scaffold(Strategy):
         if not (np.isfinite(n) and n > 0):
             raise ReplyRejectedError(f"num-examples must be > 0. Found {n!r}")
         return y, dc, n
+
+    def save_state(self, directory: Path) -> None:
+        """Save the server control variate ``c`` and the round (a checkpoint)."""
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        control = self.control or {}
+        keys = json.dumps(list(control)).encode("utf-8")
+        arrays = {f"c{i}": v for i, v in enumerate(control.values())}
+        with (directory / _STATE_FILE).open("wb") as fh:
+            np.savez(
+                fh,
+                __keys__=np.frombuffer(keys, dtype=np.uint8),
+                __round__=np.array(self.round),
+                **arrays,  # type: ignore[arg-type]
+            )
+
+    def load_state(self, directory: Path) -> int:
+        """Restore what :meth:`save_state` saved; return its round."""
+        with np.load(Path(directory) / _STATE_FILE, allow_pickle=False) as data:
+            keys = json.loads(data["__keys__"].tobytes().decode("utf-8"))
+            self.control = {k: data[f"c{i}"] for i, k in enumerate(keys)} or None
+            self.round = int(data["__round__"])
+        return self.round
 
     def configure_evaluate(
         self, server_round: int, arrays: ArrayRecord, config: ConfigRecord, grid: Grid

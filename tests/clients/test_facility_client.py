@@ -9,7 +9,7 @@ import pytest
 from flwr.app import Message
 
 from hierfedcea.client_app import app as client_app
-from hierfedcea.clients.state import load_state
+from hierfedcea.clients.durable import durable_state
 from hierfedcea.config import RunConfig, to_run_config, with_overrides
 from hierfedcea.errors import ConfigError
 from hierfedcea.inprocess import InProcessGrid
@@ -67,9 +67,16 @@ def test_replies_carry_only_the_shared_tiers_and_scalar_metrics(tmp_path):
         assert "out_d.bias" not in json.dumps(
             {k: list(v.keys()) for k, v in reply.content.array_records.items()}
         )
-    # the local tier was trained and is kept in the facility's own state
-    local = {n: load_state(ctx, 0).local["out_d.bias"] for n, ctx in grid.contexts.items()}
-    assert any(abs(float(v[0])) > 0 for v in local.values())
+    # the local tier was trained and is kept in the facility's own store (never sent)
+    facilities = read_rounds(tmp_path)[-1]["facilities"]
+    assert len(facilities) == 4
+    local = {
+        fid: durable_state({}, str(tmp_path), 1, fid, "hierfedcea-full-seed0").load(3)
+        for fid in facilities
+    }
+    assert all(fs is not None and fs.rounds == 3 for fs in local.values())
+    assert any(abs(float(fs.local["out_d.bias"][0])) > 0 for fs in local.values() if fs)
+    assert not any(ctx.state.config_records for ctx in grid.contexts.values())
 
 
 def test_facility_state_counts_steps_and_privacy_is_reported_joint_first(tmp_path):
