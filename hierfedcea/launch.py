@@ -33,6 +33,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import TextIO
 
+from hierfedcea.caches import NUMBA_CACHE_VARIABLE, node_cache_dir
 from hierfedcea.config import toml_scalar
 from hierfedcea.errors import ConfigError, HierFedCEAError
 from hierfedcea.flwr_cli import check_flwr_run, list_runs, run_failures, wait_finished
@@ -69,8 +70,14 @@ def console_script(name: str) -> str:
 
 
 def flwr_env(flwr_home: Path, http_port: int, control_port: int) -> dict[str, str]:
-    """Environment for ``flwr`` commands that talk to our SuperLink."""
+    """Environment for ``flwr`` commands that talk to our SuperLink.
+
+    The compiled simulator kernel is cached in a stable directory of this machine
+    (``$HIERFEDCEA_NUMBA_CACHE_DIR``, default :func:`node_cache_dir` ``/numba``): every
+    fresh ``FLWR_HOME`` would otherwise compile it again in every worker.
+    """
     env = os.environ.copy()
+    env.setdefault(NUMBA_CACHE_VARIABLE, str(node_cache_dir() / "numba"))
     # the SuperLink starts flower-superexec (and that the simulation) by name: this
     # interpreter's scripts must come first on PATH, whatever the caller's PATH is
     scripts = str(Path(sys.executable).parent)
