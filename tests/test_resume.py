@@ -1,9 +1,10 @@
 """Crash resume in process: a run killed mid-round continues from its checkpoint exactly.
 
-The crash comes after every facility has trained the round in flight (and written its state
-for it) but before the server aggregated it: the hardest case, since the facilities are a
-round ahead of the server's checkpoint and must roll back their own state (local tier,
-SCAFFOLD variate, step count) but not their privacy ledger.
+The server checkpoints every 2 rounds; the crash comes in round 4, after the first job's
+facilities have trained it (and written their state for it) but before the server
+aggregated it: the facilities are two rounds ahead of the checkpoint (round 2) and must roll
+back their own state (local tier, SCAFFOLD variate, step count) but not their privacy
+ledger, and round 3, already in ``rounds.jsonl``, is run again and recorded once.
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ pytestmark = pytest.mark.slow
 JOBS = json.dumps([{"strategy": "hierfedcea"}, {"strategy": "scaffold"}])
 SMALL = {
     "num-facilities": 3,
-    "num-server-rounds": 4,
+    "num-server-rounds": 5,
+    "engine.checkpoint-every": 2,
     "fleet.data-days": 1.0,
     "eval.round-hours": 0.5,
     "eval.final-days": 0.1,
@@ -93,27 +95,29 @@ def test_a_killed_run_resumes_exactly_and_epsilon_never_resets(tmp_path):
     _run(straight)
     killed = with_overrides(RunConfig(), {**SMALL, "output-dir": str(tmp_path / "b")})
     with pytest.raises(Crash):
-        _run(killed, CrashingGrid, crash_round=3)
-    trained_lost_round = {}  # (job, facility) -> did it train (and release) round 3?
+        _run(killed, CrashingGrid, crash_round=4)
+    versions = {}  # (job, facility) -> rounds of the states in its store
     for job in ("hierfedcea-full-seed0", "scaffold-full-seed0"):
-        assert [r["round"] for r in read_rounds(tmp_path / "b" / job)] == [1, 2]
+        assert [r["round"] for r in read_rounds(tmp_path / "b" / job)] == [1, 2, 3]
         for fid in ("F00", "F01", "F02"):
             store = durable_state({}, str(tmp_path / "b"), 1, fid, job)
             assert store is not None
-            trained_lost_round[job, fid] = 3 in store.versions()
-    # with one message per facility in flight, the first job's round-3 messages went out
-    # (and were trained) before the crash; the second job's were still queued
-    assert all(trained_lost_round["hierfedcea-full-seed0", f] for f in ("F00", "F01", "F02"))
-    assert not any(trained_lost_round["scaffold-full-seed0", f] for f in ("F00", "F01", "F02"))
+            versions[job, fid] = store.versions()
+    # with one message per facility in flight, the first job's round-4 messages went out
+    # (and were trained) before the crash; the second job's were still queued. Each store
+    # keeps its newest state and the one of the server's checkpoint (round 2).
+    for fid in ("F00", "F01", "F02"):
+        assert versions["hierfedcea-full-seed0", fid] == [2, 4]
+        assert versions["scaffold-full-seed0", fid] == [2, 3]
     # without resume the directory is refused (appending would duplicate rounds)
     with pytest.raises(ConfigError, match="resume=true"):
         _run(killed)
     _run(with_overrides(killed, {"resume": True}))
     for job in ("hierfedcea-full-seed0", "scaffold-full-seed0"):
         a, b = read_rounds(tmp_path / "a" / job), read_rounds(tmp_path / "b" / job)
-        assert [r["round"] for r in b] == [1, 2, 3, 4]  # none lost, none twice
+        assert [r["round"] for r in b] == [1, 2, 3, 4, 5]  # none lost, none twice
         for ra, rb in zip(a, b, strict=True):
-            # round 3 is re-run; its privacy metrics count the lost release too
+            # rounds 3 and 4 are re-run; their privacy metrics count the lost releases too
             assert _strip(_plain(ra)) == _strip(_plain(rb)), (job, ra["round"])
             assert _strip(ra["strategy"]) == _strip(rb["strategy"]), (job, ra["round"])
         final_a, final_b = read_final(tmp_path / "a" / job), read_final(tmp_path / "b" / job)
@@ -121,12 +125,9 @@ def test_a_killed_run_resumes_exactly_and_epsilon_never_resets(tmp_path):
             mb = final_b["facilities"][fid]
             plain = {k for k in ma if not k.startswith("privacy.") and k not in VOLATILE}
             assert {k: ma[k] for k in plain} == {k: mb[k] for k in plain}, (job, fid)
-            # a release of the lost round 3 left the facility: it stays counted
+            # the releases of the lost rounds left the facility: they stay counted
             eps_a, eps_b = _privacy(ma), _privacy(mb)
             assert eps_a.keys() == eps_b.keys()
             assert eps_a, "DP runs report their epsilon"
             for key in (k for k in eps_a if "epsilon" in k):
-                if trained_lost_round[job, fid]:
-                    assert eps_b[key] > eps_a[key], (job, fid, key)
-                else:
-                    assert eps_b[key] == eps_a[key], (job, fid, key)
+                assert eps_b[key] > eps_a[key], (job, fid, key)
