@@ -31,7 +31,13 @@ from hierfedcea.errors import HierFedCEAError
 from hierfedcea.results import atomic_write_json
 from hierfedcea.strategies.records import arrays_to_record, record_to_arrays
 
-__all__ = ["Checkpointable", "latest_round", "load_checkpoint", "save_checkpoint"]
+__all__ = [
+    "Checkpointable",
+    "checkpoint_arrays",
+    "latest_round",
+    "load_checkpoint",
+    "save_checkpoint",
+]
 
 _LATEST = "latest.json"
 
@@ -83,6 +89,27 @@ def latest_round(directory: Path) -> int:
     return int(json.loads(path.read_text(encoding="utf-8"))["round"])
 
 
+def checkpoint_arrays(directory: Path) -> tuple[int, ArrayRecord, Path] | None:
+    """The round, the arrays and the folder of the checkpoint under ``directory`` (or None).
+
+    Raises
+    ------
+    HierFedCEAError
+        If ``latest.json`` names a checkpoint without its arrays.
+    """
+    directory = Path(directory)
+    path = directory / _LATEST
+    if not path.exists():
+        return None
+    meta = json.loads(path.read_text(encoding="utf-8"))
+    server_round, folder = int(meta["round"]), directory / str(meta["dir"])
+    if not (folder / "arrays.npz").exists():
+        raise HierFedCEAError(f"checkpoint {folder} is incomplete (no arrays.npz)")
+    with np.load(folder / "arrays.npz", allow_pickle=False) as data:
+        arrays = arrays_to_record({k: data[k] for k in data.files})
+    return server_round, arrays, folder
+
+
 def load_checkpoint(directory: Path, strategy: Strategy) -> tuple[int, ArrayRecord] | None:
     """Restore ``strategy`` from the checkpoint under ``directory``.
 
@@ -97,16 +124,10 @@ def load_checkpoint(directory: Path, strategy: Strategy) -> tuple[int, ArrayReco
         If ``latest.json`` names a checkpoint that is incomplete, or the strategy's saved
         round disagrees with it.
     """
-    directory = Path(directory)
-    path = directory / _LATEST
-    if not path.exists():
+    found = checkpoint_arrays(directory)
+    if found is None:
         return None
-    meta = json.loads(path.read_text(encoding="utf-8"))
-    server_round, folder = int(meta["round"]), directory / str(meta["dir"])
-    if not (folder / "arrays.npz").exists():
-        raise HierFedCEAError(f"checkpoint {folder} is incomplete (no arrays.npz)")
-    with np.load(folder / "arrays.npz", allow_pickle=False) as data:
-        arrays = arrays_to_record({k: data[k] for k in data.files})
+    server_round, arrays, folder = found
     if isinstance(strategy, Checkpointable):
         saved = strategy.load_state(folder / "strategy")
         if saved != server_round:

@@ -42,7 +42,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import IO, Any
 
-from hierfedcea.caches import NUMBA_CACHE_VARIABLE, node_cache_dir
+from hierfedcea.caches import CACHE_DIR_VARIABLE, NUMBA_CACHE_VARIABLE, node_cache_dir
 from hierfedcea.deploy.certs import NodeKey, TLSFiles, make_node_key, make_tls
 from hierfedcea.errors import HierFedCEAError
 from hierfedcea.flwr_cli import list_runs, run_failures, wait_finished
@@ -121,7 +121,7 @@ class LocalDeployment:
                 "PYTHONUNBUFFERED": "1",
                 TAG_VARIABLE: self.tag,
                 NUMBA_CACHE_VARIABLE: str(cache / "numba"),
-                "HIERFEDCEA_CACHE_DIR": str(cache),
+                CACHE_DIR_VARIABLE: str(cache),
             }
         )
         return env

@@ -83,5 +83,5 @@ def test_tls_deployment_with_node_auth_survives_a_lost_supernode(tmp_path):
     # each facility kept its state on its own node's disk, never on the server's
     for i in (0, 1):
         store = tmp_path / "deployment" / f"node-{i}" / "store" / f"F0{i}"
-        assert list(store.glob("*/state-r*.npz"))
+        assert list(store.glob("*/state-r*.json"))
     assert not (out / "facility-store").exists()
