@@ -219,11 +219,18 @@ def _attackers(num_facilities: int, fraction: float, seed: int) -> frozenset[int
 
 
 def is_attacker(call: Call) -> bool:
-    """Whether this facility is one of the job's Byzantine facilities (``attack.*``)."""
+    """Whether this facility attacks in this round (``attack.*``; from ``start-round`` on)."""
     attack = call.cfg.attack
-    return attack.kind != "none" and call.index in _attackers(
-        call.cfg.fleet.num_facilities, attack.fraction, call.cfg.seed
+    return (
+        attack.kind != "none"
+        and call.server_round >= attack.start_round
+        and call.index in attackers(call.cfg)
     )
+
+
+def attackers(cfg: RunConfig) -> frozenset[int]:
+    """Indices of the job's Byzantine facilities (drawn from the seed)."""
+    return _attackers(cfg.fleet.num_facilities, cfg.attack.fraction, cfg.seed)
 
 
 # ---------------------------------------------------------------------------- tiered

@@ -266,6 +266,8 @@ class AttackConfig:
         Standard deviation of the ``gaussian`` attack, in parameter units.
     num_examples_factor : float
         Attackers multiply the ``num-examples`` they report by this (> 0; 1: the truth).
+    start_round : int
+        First round in which the attackers attack (honest before), >= 1.
     """
 
     kind: str = "none"
@@ -273,6 +275,7 @@ class AttackConfig:
     factor: float = 10.0
     std: float = 1.0
     num_examples_factor: float = 1.0
+    start_round: int = 1
 
     def __post_init__(self) -> None:
         self.core()  # the core validates kind, factor and std
@@ -280,6 +283,7 @@ class AttackConfig:
             self.num_examples_factor > 0,
             f"num_examples_factor must be > 0. Found {self.num_examples_factor!r}",
         )
+        require(self.start_round >= 1, f"start_round must be >= 1. Found {self.start_round!r}")
         require(
             0.0 <= self.fraction < 1.0,
             f"attack fraction must be in [0, 1). Found {self.fraction!r}",
@@ -337,7 +341,7 @@ class EngineConfig:
     drain_timeout: float = 60.0
     node_wait: float = 120.0
     max_failed_rounds: int = 3
-    checkpoint_every: int = 1
+    checkpoint_every: int = 10
     bytes_every: int = 10
     window: int = 1
 
