@@ -10,6 +10,7 @@ stores (their cumulative steps go on), and their epsilon did not reset.
 from __future__ import annotations
 
 import os
+import re
 import signal
 import threading
 import time
@@ -37,6 +38,7 @@ SMALL = {
     "eval.round-hours": 0.5,
     "eval.final-days": 0.1,
     "privacy.reproducible-noise": True,
+    "engine.checkpoint-every": 1,
 }
 VOLATILE = {"client-seconds"}
 
@@ -84,6 +86,7 @@ def test_a_killed_flwr_run_resumes_from_its_checkpoint(tmp_path):
     done_before = [r["round"] for r in read_rounds(out)]
     assert 2 <= len(done_before) < 4
     assert not (out / "final.json").exists()
+    recorded = len(done_before)
 
     with LocalSuperLink(tmp_path / "home-2") as second:
         code = flwr_run(
@@ -94,7 +97,13 @@ def test_a_killed_flwr_run_resumes_from_its_checkpoint(tmp_path):
             log_path=tmp_path / "run-2.log",
             echo=False,
         )
-    assert code == 0, (tmp_path / "run-2.log").read_text()[-3000:]
+    log = (tmp_path / "run-2.log").read_text()
+    assert code == 0, log[-3000:]
+    # checkpoint-every 1: the last recorded round, or the one before if the kill came between
+    # its record and its checkpoint (that round is then cut from rounds.jsonl and run again)
+    resumed = re.search(r"resuming after round (\d+)", log)
+    assert resumed is not None
+    assert int(resumed.group(1)) in (recorded - 1, recorded)
     assert not tagged_processes(second.tag)
 
     reference = with_overrides(cfg, {"output-dir": str(tmp_path / "reference")})
