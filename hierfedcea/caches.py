@@ -6,8 +6,8 @@ directory: in-memory memos and numba's default (source-location) cache are lost 
 What is worth keeping on disk goes under one directory per machine:
 
 ``numba/``
-    the compiled simulator kernel (``$HIERFEDCEA_NUMBA_CACHE_DIR``; see
-    :mod:`hierfedcea.sim._jit`).
+    the compiled simulator kernel (numba's ``$NUMBA_CACHE_DIR``, which the deployment sets
+    per node; see :mod:`hierfedcea.sim._jit`).
 
 (A facility's dataset and privacy plan are memoised in memory; the warm ClientApp executor
 of a deployment, :mod:`hierfedcea.deploy.warm`, keeps them from one message to the next.)
@@ -26,8 +26,8 @@ __all__ = ["CACHE_DIR_VARIABLE", "NUMBA_CACHE_VARIABLE", "node_cache_dir"]
 
 #: Environment variable of the node's cache directory.
 CACHE_DIR_VARIABLE = "HIERFEDCEA_CACHE_DIR"
-#: Environment variable of the stable numba kernel cache.
-NUMBA_CACHE_VARIABLE = "HIERFEDCEA_NUMBA_CACHE_DIR"
+#: numba's environment variable of its cache directory.
+NUMBA_CACHE_VARIABLE = "NUMBA_CACHE_DIR"
 
 
 def node_cache_dir() -> Path:

@@ -303,9 +303,13 @@ class MultiplexRunner:
     def _faults(
         self, job: Job, sent: Sequence[Message], replies: Sequence[Message]
     ) -> dict[str, Any]:
-        """The round's faults of ``job``, by facility (see the module docstring)."""
+        """The round's faults of ``job``, by facility (see the module docstring).
+
+        Timeouts and refusals are matched by node (the messages that went out for this job
+        may be others than the job's own, e.g. one message per node for several jobs).
+        """
         fac = self.exchanger.facility
-        mine = {id(m) for m in sent}
+        nodes = {m.metadata.dst_node_id for m in sent}
         dst = {m.metadata.message_id: m.metadata.dst_node_id for m in sent}
         errors = {
             # the link's own error replies come from the link, not from the node
@@ -316,11 +320,9 @@ class MultiplexRunner:
             if r.has_error()
         }
         for m in self._result.refused:
-            if id(m) in mine:
+            if m.metadata.dst_node_id in nodes:
                 errors[fac(m.metadata.dst_node_id)] = "refused by the link"
-        timeouts = sorted(
-            fac(m.metadata.dst_node_id) for m in self._result.timed_out if id(m) in mine
-        )
+        timed_out = {m.metadata.dst_node_id for m in self._result.timed_out} & nodes
         late: dict[str, int] = {}
         lost: dict[str, int] = {}
         for item in self._late:
@@ -329,14 +331,15 @@ class MultiplexRunner:
                 if item.message.has_content()
                 else None
             )
-            if config_str(config, "job-name") != job.name:
-                continue
+            name = config_str(config, "job-name")
+            if name is not None and name != job.name:
+                continue  # another job's message (a message without a job-name: every job's)
             rnd = config.get("server-round", 0) if config is not None else 0
             where = late if item.reply is not None else lost
             where[fac(item.message.metadata.dst_node_id)] = int(rnd)  # type: ignore[arg-type]
         return {
             "errors": errors,
-            "timeouts": timeouts,
+            "timeouts": sorted(fac(n) for n in timed_out),
             "late": late,
             "lost": lost,
             "missing": sorted(fac(n) for n in self._missing),

@@ -33,7 +33,6 @@ from pathlib import Path
 from types import TracebackType
 from typing import TextIO
 
-from hierfedcea.caches import NUMBA_CACHE_VARIABLE, node_cache_dir
 from hierfedcea.config import toml_scalar
 from hierfedcea.errors import ConfigError, HierFedCEAError
 from hierfedcea.flwr_cli import check_flwr_run, list_runs, run_failures, wait_finished
@@ -70,14 +69,8 @@ def console_script(name: str) -> str:
 
 
 def flwr_env(flwr_home: Path, http_port: int, control_port: int) -> dict[str, str]:
-    """Environment for ``flwr`` commands that talk to our SuperLink.
-
-    The compiled simulator kernel is cached in a stable directory of this machine
-    (``$HIERFEDCEA_NUMBA_CACHE_DIR``, default :func:`node_cache_dir` ``/numba``): every
-    fresh ``FLWR_HOME`` would otherwise compile it again in every worker.
-    """
+    """Environment for ``flwr`` commands that talk to our SuperLink."""
     env = os.environ.copy()
-    env.setdefault(NUMBA_CACHE_VARIABLE, str(node_cache_dir() / "numba"))
     # the SuperLink starts flower-superexec (and that the simulation) by name: this
     # interpreter's scripts must come first on PATH, whatever the caller's PATH is
     scripts = str(Path(sys.executable).parent)
@@ -359,12 +352,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         link = stack.enter_context(LocalSuperLink(home))
         try:
             proc = subprocess.run(args, env=link.env, check=False)
-        except _Stopped as stop:
+            if proc.returncode != 0:
+                return proc.returncode
+            failures = link.run_failures()
+        except HierFedCEAError as err:  # e.g. the SuperLink died with the run
+            print(f"hierfedcea.launch: cannot read the run's status: {err}", file=sys.stderr)
+            return 1
+        except _Stopped as stop:  # leaving the with block stops everything we started
             print(f"hierfedcea.launch: stopped by signal {stop.signum}", file=sys.stderr)
             return 128 + stop.signum
-        if proc.returncode != 0:
-            return proc.returncode
-        failures = link.run_failures()
         for line in failures:
             print(f"hierfedcea.launch: {line}", file=sys.stderr)
         return 1 if failures else 0

@@ -1,8 +1,8 @@
 """Exit codes tell the truth: refused configs, failed jobs and failed runs are non-zero.
 
-The fast tests need no SuperLink: a refused configuration is refused before one starts.
-One slow test runs a real ``flwr run`` whose ServerApp raises (``flwr run --stream`` itself
-exits 0 then) and checks that the launcher's code is not 0.
+None of these needs a SuperLink: a refused configuration is refused before one starts.
+A real run whose ServerApp raises, and one that dies, are in
+``tests/integration/test_kill_resume.py``.
 """
 
 from __future__ import annotations
@@ -16,8 +16,7 @@ from hierfedcea.config import RunConfig, to_run_config, with_overrides
 from hierfedcea.errors import ConfigError, HierFedCEAError
 from hierfedcea.experiments import cli
 from hierfedcea.inprocess import InProcessGrid
-from hierfedcea.launch import LocalSuperLink, flwr_run, main
-from hierfedcea.processes import tagged_processes
+from hierfedcea.launch import LocalSuperLink, main
 from hierfedcea.results import read_final
 from hierfedcea.server_app import run_jobs
 from hierfedcea.strategies.hierfedcea import HierFedCEA
@@ -106,26 +105,3 @@ def test_hierfedcea_experiments_reports_jobs_that_are_not_done(tmp_path, monkeyp
 
     monkeypatch.setattr(cli, "execute", crash)
     assert cli.run(raw)["failures"][0].startswith("flwr-00")
-
-
-@pytest.mark.integration
-@pytest.mark.slow
-@pytest.mark.timeout(900)
-def test_a_run_whose_serverapp_raises_exits_non_zero(tmp_path):
-    """The ServerApp refuses an output-dir that holds a run: Flower marks the run failed."""
-    out = tmp_path / "out"
-    out.mkdir()
-    (out / "rounds.jsonl").write_text('{"round": 1}\n')
-    cfg = with_overrides(RunConfig(), {**SMALL, "output-dir": str(out)})
-    with LocalSuperLink(tmp_path / "home") as link:
-        code = flwr_run(
-            ROOT,
-            superlink=link,
-            run_config=to_run_config(cfg),
-            num_supernodes=3,
-            log_path=tmp_path / "log",
-            echo=False,
-        )
-    assert code != 0
-    assert "finished:failed" in (tmp_path / "log").read_text()
-    assert not tagged_processes(link.tag)

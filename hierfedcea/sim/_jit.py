@@ -11,26 +11,17 @@ inlined by numba when a jitted driver calls it (``register_jitable(inline="alway
 driver's own source file (numba's default) but on a digest of every module the kernel is
 built from: numba cannot see that an inlined helper in another file changed, and would
 otherwise load a stale kernel.
-
-With ``$HIERFEDCEA_NUMBA_CACHE_DIR`` set, the cache lives there, under a name made of that
-digest rather than of the sources' location: Flower extracts the app into a new directory
-for every ``FLWR_HOME`` (a fresh simulation, every SuperNode), where numba's own locators
-would compile the kernel again (a minute or more per process); the launcher and the
-deployment script point it at a stable directory on the node's disk.
 """
 
 from __future__ import annotations
 
 import functools
 import hashlib
-import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
 from numba.extending import register_jitable
-
-from hierfedcea.caches import NUMBA_CACHE_VARIABLE
 
 __all__ = ["KERNEL_MODULES", "Real", "jitable", "njit_cached", "sources_digest"]
 
@@ -79,23 +70,8 @@ def _cache_class() -> Any:
     class _UserDir(_Stamp, caching.UserProvidedCacheLocator):
         pass
 
-    class _Stable(_Stamp, caching.UserProvidedCacheLocator):
-        """``$HIERFEDCEA_NUMBA_CACHE_DIR/kernel-<digest>``, wherever the sources are."""
-
-        def __init__(self, py_func: Any, py_file: str) -> None:
-            super().__init__(py_func, py_file)  # type: ignore[no-untyped-call]
-            root = os.environ[NUMBA_CACHE_VARIABLE]
-            self._cache_path = os.path.join(root, f"kernel-{sources_digest()[:16]}")
-
-        @classmethod
-        def from_function(cls, py_func: Any, py_file: str) -> Any:
-            if not os.environ.get(NUMBA_CACHE_VARIABLE):
-                return None
-            mixin = caching._SourceFileBackedLocatorMixin  # skips numba's CACHE_DIR check
-            return mixin.from_function.__func__(cls, py_func, py_file)  # type: ignore[attr-defined]
-
     class _Impl(caching.CompileResultCacheImpl):
-        _locator_classes = [_Stable, _UserDir, _InTree, _UserWide]  # noqa: RUF012
+        _locator_classes = [_UserDir, _InTree, _UserWide]  # noqa: RUF012
 
     class _Cache(caching.FunctionCache):
         _impl_class = _Impl

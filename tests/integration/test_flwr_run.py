@@ -15,6 +15,7 @@ import pytest
 
 from hierfedcea.config import RunConfig, to_run_config, with_overrides
 from hierfedcea.launch import LocalSuperLink, console_script, flwr_run
+from hierfedcea.processes import tagged_processes
 from hierfedcea.results import read_final, read_rounds
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -66,6 +67,7 @@ def test_flwr_run_simulation_end_to_end(tmp_path: Path):
             cwd=ROOT,
         )
     assert not _alive(pid), "the SuperLink we started must be stopped"
+    assert not tagged_processes(link.tag), "nor anything it started (Ray's agents included)"
     # one progress line per round in the streamed log
     assert sum("round " in line and "/3 |" in line for line in log.splitlines()) == 3
     rounds = read_rounds(out)

@@ -1,10 +1,17 @@
-"""A real ``flwr run`` killed mid-way (its SuperLink's process group, by pid) and resumed.
+"""A real ``flwr run`` killed mid-way and resumed; exit codes along the way.
 
-The resumed run continues into the same output directory from the last checkpoint: every
-round is in ``rounds.jsonl`` once, the results equal an uninterrupted run's (the same
-configuration run in process: facilities are deterministic and replies are aggregated in
-facility order, so the engine does not matter), the facilities' state came back from their
-stores (their cumulative steps go on), and their epsilon did not reset.
+1. The launcher (``python -m hierfedcea.launch flwr run ...``) runs the app; once two rounds
+   are recorded, its SuperLink's whole process group is killed by pid (SIGKILL: the
+   SuperLink, the ServerApp, the simulation and Ray die). The launcher must exit non-zero
+   and leave nothing running (Ray's agents, which leave the group, included).
+2. Running again into the same output directory without ``resume`` is refused by the
+   launcher before anything starts (exit 2); through ``flwr_run`` directly, the ServerApp
+   refuses it and the run's failure gives a non-zero code (``flwr run`` itself exits 0).
+3. ``resume=true`` continues from the last checkpoint: every round is in ``rounds.jsonl``
+   once; the results equal an uninterrupted run's (the same configuration run in process:
+   facilities are deterministic and replies are aggregated in facility order); the
+   facilities' state came back from their stores (their cumulative steps go on); their
+   epsilon did not reset.
 """
 
 from __future__ import annotations
@@ -12,7 +19,8 @@ from __future__ import annotations
 import os
 import re
 import signal
-import threading
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -20,22 +28,21 @@ import pytest
 
 from hierfedcea.client_app import app as client_app
 from hierfedcea.config import RunConfig, to_run_config, with_overrides
-from hierfedcea.errors import HierFedCEAError
 from hierfedcea.inprocess import InProcessGrid
-from hierfedcea.launch import LocalSuperLink, flwr_run
-from hierfedcea.processes import end_tagged, tagged_processes
+from hierfedcea.launch import LocalSuperLink, flwr_run, toml_overrides
+from hierfedcea.processes import TAG_VARIABLE, tagged_processes
 from hierfedcea.results import read_final, read_rounds
 from hierfedcea.server_app import run_jobs
 
 ROOT = Path(__file__).resolve().parents[2]
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(1500)]
+pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(1800)]
 
 SMALL = {
     "num-facilities": 3,
-    "num-server-rounds": 4,
+    "num-server-rounds": 8,  # rounds after the first are fast: leave time to kill mid-way
     "fleet.data-days": 1.0,
-    "eval.round-hours": 0.5,
+    "eval.round-hours": 1.0,
     "eval.final-days": 0.1,
     "privacy.reproducible-noise": True,
     "engine.checkpoint-every": 1,
@@ -47,71 +54,99 @@ def _plain(metrics: dict) -> dict:
     return {k: v for k, v in metrics.items() if not k.startswith("privacy.") and k not in VOLATILE}
 
 
-def _run_until_killed(link: LocalSuperLink, cfg: RunConfig, log: Path) -> tuple[int | None, str]:
-    """Start the run; kill the SuperLink's whole process group once 2 rounds are recorded."""
-    result: dict[str, object] = {}
-
-    def target() -> None:
+def _superlink_of(launcher: int) -> tuple[int, str] | None:
+    """Pid and launch tag of the SuperLink the launcher started (a child of it)."""
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
         try:
-            result["code"] = flwr_run(
-                ROOT, superlink=link, run_config=to_run_config(cfg), num_supernodes=3,
-                log_path=log, echo=False,
-            )  # fmt: skip
-        except HierFedCEAError as err:  # its SuperLink is gone: the status cannot be read
-            result["error"] = str(err)
+            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            cmdline = (entry / "cmdline").read_bytes()
+            environ = (entry / "environ").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if ppid == launcher and b"flower-superlink" in cmdline:
+            for item in environ:
+                if item.startswith(f"{TAG_VARIABLE}=".encode()):
+                    return int(entry.name), item.split(b"=", 1)[1].decode()
+    return None
 
-    thread = threading.Thread(target=target)
-    thread.start()
-    out = Path(cfg.output_dir)
-    deadline = time.monotonic() + 1200
-    while len(read_rounds(out)) < 2 and thread.is_alive() and time.monotonic() < deadline:
-        time.sleep(0.2)
-    assert link.process is not None
-    os.killpg(link.process.pid, signal.SIGKILL)  # the run dies: SuperLink, ServerApp, Ray
-    end_tagged(link.tag)  # what left the group (Ray's agents), as stop() does
-    thread.join(timeout=300)
-    return result.get("code"), str(result.get("error", ""))  # type: ignore[return-value]
+
+def _launch(cfg: RunConfig, tmp_path: Path, name: str) -> subprocess.Popen[bytes]:
+    overrides = toml_overrides(to_run_config(cfg), tmp_path / f"{name}.toml")
+    command = [
+        sys.executable, "-m", "hierfedcea.launch", "flwr", "run", str(ROOT), "--stream",
+        "--federation-config", "num-supernodes=3 client-resources-num-cpus=1",
+        "--run-config", str(overrides),
+    ]  # fmt: skip
+    log = (tmp_path / f"{name}.log").open("wb")
+    return subprocess.Popen(command, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
 
 
 def test_a_killed_flwr_run_resumes_from_its_checkpoint(tmp_path):
     out = tmp_path / "out"
     cfg = with_overrides(RunConfig(), {**SMALL, "output-dir": str(out)})
-    first = LocalSuperLink(tmp_path / "home-1").start()
-    try:
-        code, error = _run_until_killed(first, cfg, tmp_path / "run-1.log")
-    finally:
-        first.stop()
-    assert code != 0 or error, "a killed run must not look like a success"
-    assert not tagged_processes(first.tag)
-    done_before = [r["round"] for r in read_rounds(out)]
-    assert 2 <= len(done_before) < 4
-    assert not (out / "final.json").exists()
-    recorded = len(done_before)
 
-    with LocalSuperLink(tmp_path / "home-2") as second:
+    # 1. the run dies: its SuperLink's process group is killed by pid
+    launcher = _launch(cfg, tmp_path, "run-1")
+    try:
+        deadline = time.monotonic() + 1200
+        found = None
+        while found is None and launcher.poll() is None and time.monotonic() < deadline:
+            found = _superlink_of(launcher.pid)
+            time.sleep(0.1)
+        assert found is not None
+        pid, tag = found
+        while len(read_rounds(out)) < 2 and launcher.poll() is None:
+            assert time.monotonic() < deadline, "the run did not get to round 2"
+            time.sleep(0.05)
+        os.killpg(pid, signal.SIGKILL)
+        code = launcher.wait(timeout=300)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+    assert code != 0, "a run that died must not exit 0"
+    assert not tagged_processes(tag), "after a crash nothing of the run may be left running"
+    recorded = len(read_rounds(out))
+    assert 2 <= recorded < 8
+    assert not (out / "final.json").exists()
+
+    # 2. the same directory without resume: refused
+    again = _launch(cfg, tmp_path, "run-2")
+    assert again.wait(timeout=300) == 2
+    assert "resume=true" in (tmp_path / "run-2.log").read_text()
+    with LocalSuperLink(tmp_path / "home") as link:
+        refused = flwr_run(
+            ROOT, superlink=link, run_config=to_run_config(cfg), num_supernodes=3,
+            log_path=tmp_path / "run-3.log", echo=False,
+        )  # fmt: skip
+        assert refused != 0, "a ServerApp that raised must not exit 0"
+        assert "finished:failed" in (tmp_path / "run-3.log").read_text()
+
+        # 3. resume
         code = flwr_run(
             ROOT,
-            superlink=second,
+            superlink=link,
             run_config=to_run_config(with_overrides(cfg, {"resume": True})),
             num_supernodes=3,
-            log_path=tmp_path / "run-2.log",
+            log_path=tmp_path / "run-4.log",
             echo=False,
         )
-    log = (tmp_path / "run-2.log").read_text()
+    log = (tmp_path / "run-4.log").read_text()
     assert code == 0, log[-3000:]
-    # checkpoint-every 1: the last recorded round, or the one before if the kill came between
-    # its record and its checkpoint (that round is then cut from rounds.jsonl and run again)
+    # checkpoint-every 1: after the last recorded round, or the one before if the kill came
+    # between its record and its checkpoint (that round is then cut and run again)
     resumed = re.search(r"resuming after round (\d+)", log)
     assert resumed is not None
     assert int(resumed.group(1)) in (recorded - 1, recorded)
-    assert not tagged_processes(second.tag)
+    assert not tagged_processes(link.tag)
 
     reference = with_overrides(cfg, {"output-dir": str(tmp_path / "reference")})
     grid = InProcessGrid(client_app, 3, run_config=to_run_config(reference))
     run_jobs(grid, reference, echo=False)
 
     got, want = read_rounds(out), read_rounds(tmp_path / "reference")
-    assert [r["round"] for r in got] == [1, 2, 3, 4]  # none lost, none twice
+    assert [r["round"] for r in got] == list(range(1, 9))  # none lost, none twice
     for g, w in zip(got, want, strict=True):
         assert {f: _plain(m) for f, m in g["facilities"].items()} == {
             f: _plain(m) for f, m in w["facilities"].items()
