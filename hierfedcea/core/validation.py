@@ -48,7 +48,8 @@ CROP_FAMILY = "crop-family"
 NUM_EXAMPLES = "num-examples"
 LOCAL_STEPS = "local-steps"
 
-#: Machine-readable reasons of a rejection.
+#: Machine-readable reasons of a rejection (the last two are given by the influence bounds,
+#: :mod:`hierfedcea.core.bounds`, in ``"reject"`` mode).
 REJECTION_CODES = (
     "facility-id",
     "crop-family",
@@ -61,6 +62,8 @@ REJECTION_CODES = (
     "wrong-shape",
     "non-finite",
     "duplicate",
+    "norm-bound",
+    "num-examples-bound",
 )
 
 

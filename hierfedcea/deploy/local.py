@@ -232,7 +232,7 @@ class LocalDeployment:
             lines.append("insecure = true")
         (self.control_home / "config.toml").write_text("\n".join(lines) + "\n", encoding="utf-8")
 
-    def _start_node(self, index: int) -> Node:
+    def _start_node(self, index: int, register: bool = True) -> Node:
         directory = self.root / f"node-{index}"
         node = Node(index, directory, free_port())
         store = directory / "store"
@@ -254,7 +254,8 @@ class LocalDeployment:
         ]
         if self.certs is not None:
             node.key = make_node_key(directory / "keys", "supernode")
-            self._flwr("supernode", "register", str(node.key.public), CONNECTION)
+            if register:
+                self._flwr("supernode", "register", str(node.key.public), CONNECTION)
             command += [
                 "--root-certificates",
                 str(self.certs.ca_cert),
@@ -274,6 +275,16 @@ class LocalDeployment:
                 f"127.0.0.1:{node.port}",
             ]
             node.processes.append(self._spawn(warm, directory / "clientapp.log", env))
+        return node
+
+    def add_node(self, *, register: bool = True) -> Node:
+        """Start one more SuperNode.
+
+        With ``register=False`` its key is one the SuperLink does not know, which node
+        authentication must refuse.
+        """
+        node = self._start_node(len(self.nodes), register=register)
+        self.nodes.append(node)
         return node
 
     def online(self) -> int:

@@ -168,3 +168,22 @@ def test_skip_round_keeps_everything_but_the_round_counter():
     assert skipped.registry == state.registry
     for name, value in state.global_tier.items():
         assert np.array_equal(skipped.global_tier[name], value)
+
+
+def test_in_reject_mode_an_inflated_num_examples_rejects_the_reply():
+    state = StrategyState.initial(GENERIC_MAP, generic_arrays(4))
+    fleet = FakeFleet(state, {f"f{i}": "a" for i in range(5)})
+    params = HierFedCEAParams(trust=False, bounds=InfluenceBounds(mode="reject"))
+    replies = fleet.replies(state, params)
+    lying = [
+        Reply(arrays=r.arrays, metrics={**r.metrics, "num-examples": 1e12})
+        if r.metrics["facility-id"] == "f0"
+        else r
+        for r in replies
+    ]
+    _, report = aggregate_round(state, lying, None, params)
+    o = report.outcome("f0")
+    assert not o.accepted
+    assert o.code == "num-examples-bound"
+    assert "1e+12" in o.reason
+    assert len(report.accepted) == 4

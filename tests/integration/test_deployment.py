@@ -55,6 +55,11 @@ def test_tls_deployment_with_node_auth_survives_a_lost_supernode(tmp_path):
     stop = threading.Event()
     with dep:
         assert dep.online() == 3  # all three registered nodes were admitted over TLS
+        intruder = dep.add_node(register=False)  # a key nobody registered: refused
+        time.sleep(15)
+        assert dep.online() == 3
+        assert "SuperNode" in (intruder.directory / "supernode.log").read_text()
+        dep.kill_node(intruder.index)
         # the SuperLink speaks TLS only: plain HTTP is cut off
         with pytest.raises((ConnectionError, urllib.error.URLError)):
             urllib.request.urlopen(f"http://127.0.0.1:{dep.port}/health", timeout=5)

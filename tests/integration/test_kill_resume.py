@@ -1,13 +1,17 @@
-"""A real ``flwr run`` killed mid-way and resumed; exit codes along the way.
+"""A real ``flwr run`` killed mid-way, stopped, and resumed; exit codes along the way.
 
 1. The launcher (``python -m hierfedcea.launch flwr run ...``) runs the app; once two rounds
    are recorded, its SuperLink's whole process group is killed by pid (SIGKILL: the
    SuperLink, the ServerApp, the simulation and Ray die). The launcher must exit non-zero
    and leave nothing running (Ray's agents, which leave the group, included).
 2. Running again into the same output directory without ``resume`` is refused by the
-   launcher before anything starts (exit 2); through ``flwr_run`` directly, the ServerApp
-   refuses it and the run's failure gives a non-zero code (``flwr run`` itself exits 0).
-3. ``resume=true`` continues from the last checkpoint: every round is in ``rounds.jsonl``
+   launcher before anything starts (exit 2).
+3. The launcher resumes it (``resume=true``) and is stopped by SIGTERM one round later: it
+   exits 128 + 15 and ends everything it started.
+4. Through ``flwr_run`` directly (no launcher checks), a run into the directory without
+   ``resume`` makes the ServerApp raise: the run's failure gives a non-zero code (``flwr
+   run`` itself exits 0).
+5. ``resume=true`` continues from the last checkpoint: every round is in ``rounds.jsonl``
    once; the results equal an uninterrupted run's (the same configuration run in process:
    facilities are deterministic and replies are aggregated in facility order); the
    facilities' state came back from their stores (their cumulative steps go on); their
@@ -40,7 +44,7 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(180
 
 SMALL = {
     "num-facilities": 3,
-    "num-server-rounds": 8,  # rounds after the first are fast: leave time to kill mid-way
+    "num-server-rounds": 6,  # rounds after the first are fast: leave time to kill mid-way
     "fleet.data-days": 1.0,
     "eval.round-hours": 1.0,
     "eval.final-days": 0.1,
@@ -72,6 +76,21 @@ def _superlink_of(launcher: int) -> tuple[int, str] | None:
     return None
 
 
+def _until(launcher: subprocess.Popen[bytes], rounds: int, out: Path) -> tuple[int, str]:
+    """Wait for ``rounds`` recorded rounds; return the launcher's SuperLink pid and tag."""
+    deadline = time.monotonic() + 1200
+    found = None
+    while found is None and launcher.poll() is None and time.monotonic() < deadline:
+        found = _superlink_of(launcher.pid)
+        time.sleep(0.1)
+    assert found is not None
+    while len(read_rounds(out)) < rounds and launcher.poll() is None:
+        assert time.monotonic() < deadline, f"the run did not get to round {rounds}"
+        time.sleep(0.05)
+    assert launcher.poll() is None, "the run ended before it could be stopped"
+    return found
+
+
 def _launch(cfg: RunConfig, tmp_path: Path, name: str) -> subprocess.Popen[bytes]:
     overrides = toml_overrides(to_run_config(cfg), tmp_path / f"{name}.toml")
     command = [
@@ -90,16 +109,7 @@ def test_a_killed_flwr_run_resumes_from_its_checkpoint(tmp_path):
     # 1. the run dies: its SuperLink's process group is killed by pid
     launcher = _launch(cfg, tmp_path, "run-1")
     try:
-        deadline = time.monotonic() + 1200
-        found = None
-        while found is None and launcher.poll() is None and time.monotonic() < deadline:
-            found = _superlink_of(launcher.pid)
-            time.sleep(0.1)
-        assert found is not None
-        pid, tag = found
-        while len(read_rounds(out)) < 2 and launcher.poll() is None:
-            assert time.monotonic() < deadline, "the run did not get to round 2"
-            time.sleep(0.05)
+        pid, tag = _until(launcher, 2, out)
         os.killpg(pid, signal.SIGKILL)
         code = launcher.wait(timeout=300)
     finally:
@@ -107,32 +117,46 @@ def test_a_killed_flwr_run_resumes_from_its_checkpoint(tmp_path):
             launcher.kill()
     assert code != 0, "a run that died must not exit 0"
     assert not tagged_processes(tag), "after a crash nothing of the run may be left running"
-    recorded = len(read_rounds(out))
-    assert 2 <= recorded < 8
+    assert 2 <= len(read_rounds(out)) < 5
     assert not (out / "final.json").exists()
 
     # 2. the same directory without resume: refused
     again = _launch(cfg, tmp_path, "run-2")
     assert again.wait(timeout=300) == 2
     assert "resume=true" in (tmp_path / "run-2.log").read_text()
+
+    # 3. resumed by the launcher, which is stopped by SIGTERM one round later
+    resuming = with_overrides(cfg, {"resume": True})
+    launcher = _launch(resuming, tmp_path, "run-3")
+    try:
+        _, tag = _until(launcher, len(read_rounds(out)) + 1, out)
+        launcher.send_signal(signal.SIGTERM)
+        code = launcher.wait(timeout=300)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+    assert code == 128 + signal.SIGTERM
+    assert not tagged_processes(tag), "a stopped launcher leaves nothing running"
+    recorded = len(read_rounds(out))
+    assert recorded < 6
+
+    # 4. and 5.
     with LocalSuperLink(tmp_path / "home") as link:
         refused = flwr_run(
             ROOT, superlink=link, run_config=to_run_config(cfg), num_supernodes=3,
-            log_path=tmp_path / "run-3.log", echo=False,
+            log_path=tmp_path / "run-4.log", echo=False,
         )  # fmt: skip
         assert refused != 0, "a ServerApp that raised must not exit 0"
-        assert "finished:failed" in (tmp_path / "run-3.log").read_text()
-
-        # 3. resume
+        assert "finished:failed" in (tmp_path / "run-4.log").read_text()
         code = flwr_run(
             ROOT,
             superlink=link,
-            run_config=to_run_config(with_overrides(cfg, {"resume": True})),
+            run_config=to_run_config(resuming),
             num_supernodes=3,
-            log_path=tmp_path / "run-4.log",
+            log_path=tmp_path / "run-5.log",
             echo=False,
         )
-    log = (tmp_path / "run-4.log").read_text()
+    log = (tmp_path / "run-5.log").read_text()
     assert code == 0, log[-3000:]
     # checkpoint-every 1: after the last recorded round, or the one before if the kill came
     # between its record and its checkpoint (that round is then cut and run again)
@@ -146,7 +170,7 @@ def test_a_killed_flwr_run_resumes_from_its_checkpoint(tmp_path):
     run_jobs(grid, reference, echo=False)
 
     got, want = read_rounds(out), read_rounds(tmp_path / "reference")
-    assert [r["round"] for r in got] == list(range(1, 9))  # none lost, none twice
+    assert [r["round"] for r in got] == list(range(1, 7))  # none lost, none twice
     for g, w in zip(got, want, strict=True):
         assert {f: _plain(m) for f, m in g["facilities"].items()} == {
             f: _plain(m) for f, m in w["facilities"].items()
