@@ -76,7 +76,7 @@ def _close(a: object, b: object, where: str) -> None:
 
 
 def _job_dirs(tmp_path) -> list:  # type: ignore[no-untyped-def]
-    return sorted(p for p in tmp_path.iterdir() if p.is_dir())
+    return sorted(p for p in tmp_path.iterdir() if (p / "config.json").is_file())
 
 
 @pytest.mark.slow

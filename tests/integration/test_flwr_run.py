@@ -18,6 +18,7 @@ from hierfedcea.config import to_run_config
 from hierfedcea.core import StrategyState
 from hierfedcea.launch import LocalSuperLink, console_script, flwr_run
 from hierfedcea.model import PAPER_TIER_MAP, state_arrays
+from hierfedcea.processes import tagged_processes
 from hierfedcea.results import read_final, read_rounds
 from hierfedcea.strategies.registry import initial_model
 from tests.runconfig import small_config
@@ -84,6 +85,7 @@ def test_flwr_run_simulation_end_to_end(tmp_path: Path):
             cwd=ROOT,
         )
     assert not _alive(pid), "the SuperLink we started must be stopped"
+    assert not tagged_processes(link.tag), "nor anything it started (Ray's agents included)"
     # one progress line per round in the streamed log
     assert sum("round " in line and "/3 |" in line for line in log.splitlines()) == 3
     rounds = read_rounds(out)
