@@ -32,6 +32,9 @@ SMALL = {
     "eval.round-hours": 0.5,
     "eval.final-days": 0.1,
     "privacy.reproducible-noise": True,
+    # one message per job (the crash below is timed by one job's messages; a bundle would
+    # carry both jobs' round-4 messages at once)
+    "engine.bundle": False,
     "jobs": JOBS,
 }
 #: What differs between two identical runs: wall times and timestamps.

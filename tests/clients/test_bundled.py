@@ -13,7 +13,7 @@ import pytest
 
 from hierfedcea.client_app import app as client_app
 from hierfedcea.clients import algorithms, bundled
-from hierfedcea.clients.state import load_state
+from hierfedcea.clients.durable import durable_state
 from hierfedcea.config import RunConfig, to_run_config, with_overrides
 from hierfedcea.inprocess import InProcessGrid
 from hierfedcea.results import read_final, read_rounds
@@ -101,10 +101,18 @@ def test_bundled_run_equals_one_message_per_job(tmp_path) -> None:  # type: igno
             _close(ra["facilities"], rb["facilities"], f"{directory.name} round {ra['round']}")
             assert ra["replies"] == rb["replies"] == 3
         _close(read_final(directory), read_final(other), f"{directory.name} final")
-    # the facility state of every job: local tier, steps, ledger
-    for node, ctx in plain.contexts.items():
-        for job in range(len(JOBS)):
-            a, b = load_state(ctx, job), load_state(bundled_grid.contexts[node], job)
+    # the facility state of every job (its durable store): local tier, steps, ledger
+    for fid in ("F00", "F01", "F02"):
+        for directory in dirs:
+            stores = [
+                durable_state({}, str(tmp_path / kind), 1, fid, directory.name)
+                for kind in ("plain", "bundled")
+            ]
+            assert stores[0] is not None
+            assert stores[1] is not None
+            a, b = (store.load(3) for store in stores)
+            assert a is not None
+            assert b is not None
             assert a.local_steps == b.local_steps == 15
             assert a.ledger == b.ledger
             for name, value in a.local.items():
