@@ -13,6 +13,7 @@ import io
 import json
 from pathlib import Path
 from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -24,6 +25,7 @@ from hierfedcea.experiments.report import main as report_main
 from hierfedcea.figure import build_figure
 from hierfedcea.inprocess import InProcessGrid
 from hierfedcea.outcome import crop_families, read_outcome
+from hierfedcea.privacy.config import PrivacyConfig
 from hierfedcea.results import read_final, read_rounds
 from hierfedcea.server_app import run_jobs
 from hierfedcea.summary import (
@@ -149,17 +151,17 @@ def test_a_multiplexed_run_summarises_each_job_and_reports_them(tmp_path, capsys
     assert all((out / name / "summary.md").exists() for name in names)
 
 
-def _outcome(**privacy: object) -> SimpleNamespace:
-    base = {"mode": "sample", "delta": 1e-5, "secure_rng": False}
-    return SimpleNamespace(cfg=SimpleNamespace(privacy=SimpleNamespace(**{**base, **privacy})))
+def _outcome(**privacy: Any) -> SimpleNamespace:
+    return SimpleNamespace(cfg=SimpleNamespace(privacy=PrivacyConfig(**privacy)))
 
 
 def test_the_reproducible_noise_flag_follows_the_config():
     assert reproducible_noise(_outcome(reproducible_noise=True))
     assert not reproducible_noise(_outcome(reproducible_noise=False))
-    # before privacy.reproducible-noise exists: noise is seeded unless drawn from the OS
-    assert reproducible_noise(_outcome())
-    assert not reproducible_noise(_outcome(secure_rng=True))
+    assert not reproducible_noise(_outcome())  # secret noise by default
+    # nothing accounted, nothing to flag
+    assert not reproducible_noise(_outcome(mode="clip-only", reproducible_noise=True))
+    assert not reproducible_noise(_outcome(mode="none", reproducible_noise=True))
 
 
 def test_no_dp_run_says_so_and_prints_no_epsilon(one_job):

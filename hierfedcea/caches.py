@@ -1,0 +1,38 @@
+"""Where a node keeps what it can compute again but should not have to: a stable cache.
+
+A deployed facility's ClientApp runs in a fresh process for every message (Flower 1.42's
+SuperNode starts one per message), and a fresh ``FLWR_HOME`` extracts the app into a new
+directory: in-memory memos and numba's default (source-location) cache are lost each time.
+What is worth keeping on disk goes under one directory per machine:
+
+``numba/``
+    the compiled simulator kernel (numba's ``$NUMBA_CACHE_DIR``, which the deployment sets
+    per node; see :mod:`hierfedcea.sim._jit`).
+
+(A facility's dataset and privacy plan are memoised in memory; the warm ClientApp executor
+of a deployment, :mod:`hierfedcea.deploy.warm`, keeps them from one message to the next.)
+
+The directory is ``$HIERFEDCEA_CACHE_DIR``, else ``$XDG_CACHE_HOME/hierfedcea``, else
+``~/.cache/hierfedcea``.  Everything here is a cache: deleting it loses only time.  This
+module imports nothing heavy (the launcher uses it).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+__all__ = ["CACHE_DIR_VARIABLE", "NUMBA_CACHE_VARIABLE", "node_cache_dir"]
+
+#: Environment variable of the node's cache directory.
+CACHE_DIR_VARIABLE = "HIERFEDCEA_CACHE_DIR"
+#: numba's environment variable of its cache directory.
+NUMBA_CACHE_VARIABLE = "NUMBA_CACHE_DIR"
+
+
+def node_cache_dir() -> Path:
+    """The node's cache directory (see the module docstring)."""
+    given = os.environ.get(CACHE_DIR_VARIABLE)
+    if given:
+        return Path(given).expanduser()
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "hierfedcea"
