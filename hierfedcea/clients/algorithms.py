@@ -38,7 +38,7 @@ from hierfedcea.clients.protocol import (
     received_parameters,
     shared_record,
 )
-from hierfedcea.clients.run_privacy import run_spend
+from hierfedcea.clients.run_privacy import mark_job, run_spend, stored_states
 from hierfedcea.clients.state import FacilityState, load_state, save_state
 from hierfedcea.clients.store import FacilityStore
 from hierfedcea.config import RunConfig
@@ -133,6 +133,16 @@ class Call:
             return
         keep_from = int(self._config_value("checkpoint-round", 0))
         store.save(fs, self.server_round, keep_from, str(self._config_value("run-key", "")))
+        mark_job(store.store, self.job)  # for the run total over jobs (stored_states)
+
+    def job_states(self) -> dict[int, FacilityState]:
+        """The facility's newest state of every job of the run, by job index."""
+        store = self.durable()
+        if store is None:
+            jobs = job_configs(dict(self.context.run_config))
+            return {j: load_state(self.context, j) for j in range(len(jobs))}
+        run_key = str(self._config_value("run-key", ""))
+        return stored_states(store.store.base, store.store.facility_id, run_key)
 
     @property
     def proximal_mu(self) -> float:
@@ -508,7 +518,7 @@ class TieredClient:
             spend = plan.spend(fs.ledger) if plan is not None else None
             metrics.update(self._privacy_metrics(call, fs.ledger, spend))
             metrics.update(
-                run_spend(call.context, job_configs(dict(call.context.run_config)), call.job)
+                run_spend(call.job_states(), job_configs(dict(call.context.run_config)), call.job)
             )
         metrics["client-seconds"] = time.perf_counter() - t0
         facility = facility_of(call.cfg, call.index)

@@ -2,9 +2,11 @@
 
 Several jobs multiplexed in one run (a sweep, a table of methods) each keep their own ledger
 and report their own epsilon. When two jobs train on the *same* facility data, that facility's
-data have been released through both: its guarantee is the composition of the jobs' mechanisms,
-not either one. The facility holds every job's ledger in its own state, so it computes the total
-itself (:func:`run_spend`) and reports it next to the per-job figure as ``privacy.run.*``.
+data have been released through both: its guarantee is the composition of the jobs'
+mechanisms, not either one. The facility holds every job's ledger in its own state (its
+durable store, where each job's directory notes its job index, or ``context.state``), so it
+computes the total itself (:func:`run_spend`) and reports it next to the per-job figure as
+``privacy.run.*``.
 
 Which jobs share data: a simulated facility is a pure function of the job's seed, fleet size and
 heterogeneity (:func:`data_key`); jobs that differ only in method, privacy, training or
@@ -16,18 +18,23 @@ method but Local-Only) makes the total infinite; so does a DP job of the other p
 
 from __future__ import annotations
 
+import json
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from pathlib import Path
 
-from flwr.app import Context
-
-from hierfedcea.clients.state import load_state
+from hierfedcea.clients.durable import DurableState
+from hierfedcea.clients.state import FacilityState
+from hierfedcea.clients.store import FacilityStore
 from hierfedcea.config import RunConfig
 from hierfedcea.methods import method_spec
 from hierfedcea.privacy.accounting import account_composed
 from hierfedcea.privacy.ledger import PrivacyLedger
 
-__all__ = ["RUN_PREFIX", "data_key", "run_spend"]
+__all__ = ["JOB_INDEX", "RUN_PREFIX", "data_key", "mark_job", "run_spend", "stored_states"]
+
+#: The entry of a job's store directory that names its job index (for :func:`stored_states`).
+JOB_INDEX = "job-index"
 
 #: Prefix of the run-wide metrics.
 RUN_PREFIX = "privacy.run."
@@ -38,13 +45,16 @@ def data_key(cfg: RunConfig) -> tuple[int, int, str]:
     return (cfg.seed, cfg.fleet.num_facilities, cfg.fleet.heterogeneity)
 
 
-def run_spend(context: Context, jobs: Sequence[RunConfig], job: int) -> dict[str, float]:
-    """``privacy.run.*`` metrics of the facility behind ``context`` for job ``job``.
+def run_spend(
+    states: Mapping[int, FacilityState], jobs: Sequence[RunConfig], job: int
+) -> dict[str, float]:
+    """``privacy.run.*`` metrics of one facility for job ``job``.
 
     Parameters
     ----------
-    context : Context
-        The facility's Flower context (its state holds every job's ledger).
+    states : mapping
+        The facility's state of each job of the run it holds one for, by job index
+        (:func:`stored_states`, or ``context.state``); a job missing here released nothing.
     jobs : sequence of RunConfig
         Every job of the run, in job-index order.
     job : int
@@ -58,7 +68,8 @@ def run_spend(context: Context, jobs: Sequence[RunConfig], job: int) -> dict[str
         ``privacy.run.epsilon-joint-rdp`` / ``-pld``: the composition at this job's delta
         (infinite if any job was unprotected). Empty if this job accounts nothing.
     """
-    mine = load_state(context, job).ledger
+    own = states.get(job)
+    mine = own.ledger if own is not None else None
     if mine is None:
         return {}
     ledgers: list[PrivacyLedger] = []
@@ -68,8 +79,8 @@ def run_spend(context: Context, jobs: Sequence[RunConfig], job: int) -> dict[str
             "local"
         ):
             continue  # other data, or a method that releases nothing
-        fs = load_state(context, index)
-        if fs.rounds == 0:
+        fs = states.get(index)
+        if fs is None or fs.rounds == 0:
             continue
         if fs.ledger is None or fs.ledger.mode != mine.mode:
             unprotected += 1
@@ -88,4 +99,31 @@ def run_spend(context: Context, jobs: Sequence[RunConfig], job: int) -> dict[str
         )
     )
     out.update({f"{RUN_PREFIX}epsilon-joint-{a}": float(v) for a, v in spent.items()})
+    return out
+
+
+def mark_job(store: FacilityStore, job: int) -> None:
+    """Note in the job's store directory which job index it belongs to (once)."""
+    path = store.path(JOB_INDEX, ".json")
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({"job": int(job)}), encoding="utf-8")
+
+
+def stored_states(base: Path, facility_id: str, run_key: str = "") -> dict[int, FacilityState]:
+    """The facility's newest durable state of every job it marked (:func:`mark_job`)."""
+    out: dict[int, FacilityState] = {}
+    root = Path(base) / facility_id
+    if not root.is_dir():
+        return out
+    for marker in sorted(root.glob(f"*/{JOB_INDEX}.json")):
+        try:
+            job = int(json.loads(marker.read_text(encoding="utf-8"))["job"])
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        found = DurableState(FacilityStore(Path(base), facility_id, marker.parent.name)).load(
+            2**62, run_key
+        )
+        if found is not None:
+            out[job] = found
     return out

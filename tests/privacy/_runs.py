@@ -13,10 +13,13 @@ from flwr.app import ConfigRecord, Message, MessageType, RecordDict
 
 from hierfedcea.client_app import app as client_app
 from hierfedcea.clients.protocol import shared_record
+from hierfedcea.clients.run_privacy import stored_states
+from hierfedcea.clients.store import store_base
 from hierfedcea.config import RunConfig, to_run_config, with_overrides
 from hierfedcea.inprocess import InProcessGrid
 from hierfedcea.methods import tier_map_for
 from hierfedcea.model import state_arrays
+from hierfedcea.privacy.ledger import PrivacyLedger
 from hierfedcea.server_app import run_jobs
 from hierfedcea.strategies.records import metrics_to_dict, record_to_arrays
 from hierfedcea.strategies.registry import initial_model
@@ -136,3 +139,9 @@ def by_facility(replies: list[Reply]) -> Mapping[int, list[Reply]]:
     for r in replies:
         out.setdefault(r.node, []).append(r)
     return out
+
+
+def ledger_of(out: Path, node: int, job: int = 0) -> PrivacyLedger | None:
+    """Node ``node``'s ledger of job ``job``, read from its durable store under ``out``."""
+    states = stored_states(store_base({}, str(out), 1), f"F{node - 1:02d}")
+    return states[job].ledger if job in states else None

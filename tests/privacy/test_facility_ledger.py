@@ -7,20 +7,28 @@ is calibrated for fewer steps than a method takes fails here.
 
 from __future__ import annotations
 
-import copy
 import json
 
 import dp_accounting
 import pytest
 
 from hierfedcea.client_app import app as client_app
-from hierfedcea.clients.state import load_state
+from hierfedcea.clients.store import store_base
 from hierfedcea.config import to_run_config, with_overrides
 from hierfedcea.errors import ConfigError
 from hierfedcea.inprocess import InProcessGrid
 from hierfedcea.privacy.accounting import account_composed
 from hierfedcea.results import read_final
-from tests.privacy._runs import Spy, by_facility, exchange, message, rdp_epsilon, run, small
+from tests.privacy._runs import (
+    Spy,
+    by_facility,
+    exchange,
+    ledger_of,
+    message,
+    rdp_epsilon,
+    run,
+    small,
+)
 
 E, B = 5, 64
 
@@ -33,10 +41,10 @@ def _eps(reply_metrics: dict[str, float]) -> float:
 def test_every_round_is_in_the_ledger_through_the_client_app(tmp_path):
     """A ledger reset (or lost) every round would report one round's epsilon after three."""
     spy = Spy()
-    grid = run(small(**{"num-server-rounds": 3}), tmp_path, spy)
+    run(small(**{"num-server-rounds": 3}), tmp_path, spy)
     delta = 1e-5
     for node, replies in by_facility(spy.of("train")).items():
-        ledger = load_state(grid.contexts[node], 0).ledger
+        ledger = ledger_of(tmp_path, node)
         assert ledger is not None
         assert (ledger.rounds, ledger.steps, ledger.missed_rounds) == (3, 3 * E, 0)
         q = B / replies[0].metrics["num-examples"]
@@ -54,15 +62,18 @@ def test_a_round_lost_from_the_facility_state_is_counted(tmp_path):
     cfg = small(**{"num-server-rounds": 4, "strategy": "fedavg", "eval.round-hours": 0.0})
     cfg = with_overrides(cfg, {"output-dir": str(tmp_path)})
     grid = InProcessGrid(client_app, 3, run_config=to_run_config(cfg))
-    node, ctx = 1, grid.contexts[1]
+    node = 1
     first = exchange(grid, message(cfg, node, "train", 1))
     assert not first.has_error(), first.error
-    after_round_1 = copy.deepcopy(ctx.state)
+    (saved,) = store_base({}, str(tmp_path), 1).glob("F00/*/state-r*.json")
+    after_round_1 = saved.read_bytes()
     exchange(grid, message(cfg, node, "train", 2))
-    ctx.state = after_round_1  # the update of round 2 is lost
+    for version in saved.parent.glob("state-r*.json"):  # the write of round 2 is lost
+        version.unlink()
+    saved.write_bytes(after_round_1)
     third = exchange(grid, message(cfg, node, "train", 3))
     metrics = dict(third.content.metric_records["metrics"])
-    ledger = load_state(ctx, 0).ledger
+    ledger = ledger_of(tmp_path, node)
     assert ledger is not None
     assert (ledger.rounds, ledger.missed_rounds, ledger.steps) == (3, 1, 3 * E)
     assert metrics["privacy.missed-rounds"] == 1.0
@@ -88,10 +99,10 @@ def test_a_late_joiner_is_accounted_for_the_rounds_it_took_part_in(tmp_path):
             "coldstart.days-per-round": 0.5,  # half a day of data in round 3, a day in round 4
         }
     )
-    grid = run(cfg, tmp_path, spy)
+    run(cfg, tmp_path, spy)
     replies = by_facility(spy.of("train"))
     assert [r.server_round for r in replies[2]] == [3, 4]  # node 2 is partition 1
-    ledger = load_state(grid.contexts[2], 0).ledger
+    ledger = ledger_of(tmp_path, 2)
     assert ledger is not None
     assert (ledger.rounds, ledger.missed_rounds, ledger.steps) == (2, 0, 2 * E)
     z = ledger.noise.joint_noise_multiplier
@@ -110,9 +121,9 @@ def test_perfedavg_spends_what_it_is_calibrated_for(tmp_path):
     """Per-FedAvg takes 2E private steps a round; its calibration must count them."""
     spy = Spy()
     cfg = small(strategy="perfedavg", **{"privacy.target-epsilon-joint": 2.0})
-    grid = run(cfg, tmp_path, spy)
+    run(cfg, tmp_path, spy)
     for node, replies in by_facility(spy.of("train")).items():
-        ledger = load_state(grid.contexts[node], 0).ledger
+        ledger = ledger_of(tmp_path, node)
         assert ledger is not None
         assert ledger.steps == 2 * 2 * E
         spent = _eps(replies[-1].metrics)
@@ -129,9 +140,9 @@ def test_the_run_total_composes_every_job_on_the_same_data(tmp_path):
     ]
     grid = run(small(jobs=json.dumps(jobs)), tmp_path)
     finals = {j["name"]: read_final(tmp_path / str(j["name"])) for j in jobs}
-    for node, ctx in grid.contexts.items():
+    for node in grid.contexts:
         fid = f"F{node - 1:02d}"
-        dp2, dp4 = (load_state(ctx, i).ledger for i in (0, 1))
+        dp2, dp4 = (ledger_of(tmp_path, node, job) for job in (0, 1))
         assert dp2 is not None
         assert dp4 is not None
         f2, f4 = finals["dp2"]["facilities"][fid], finals["dp4"]["facilities"][fid]
