@@ -37,7 +37,7 @@ from hierfedcea.config import toml_scalar
 from hierfedcea.console import relay
 from hierfedcea.errors import ConfigError, HierFedCEAError
 from hierfedcea.flwr_cli import check_flwr_run, list_runs, run_failures, wait_finished
-from hierfedcea.processes import TAG_VARIABLE, end_tagged, new_tag
+from hierfedcea.processes import TAG_VARIABLE, end_processes, end_tagged, new_tag, tagged_processes
 
 __all__ = [
     "LocalSuperLink",
@@ -179,10 +179,16 @@ class LocalSuperLink:
 
         The group (the pid we started: ``start_new_session``) holds the SuperLink, its
         SuperExec and the simulation; Ray's agents may have left it, so whatever carries
-        this launch's tag is ended too (:func:`hierfedcea.processes.end_tagged`).
+        this launch's tag is ended too (:func:`hierfedcea.processes.end_tagged`).  The
+        processes that run the app go first, with 1 s of grace: a stop is a stop, not the
+        end of the run (resume it with ``resume=true``).
         """
         if self.process is not None and self.process.poll() is None:
             pgid = self.process.pid
+            # first what runs the app (the simulation, Ray, the SuperExec): given SIGTERM,
+            # a simulation waits for its ServerApp to finish the run (seconds to hours);
+            # everything it writes is crash-safe and resumable, so it gets 1 s
+            end_processes([p for p in tagged_processes(self.tag) if p != pgid], grace=1.0)
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(pgid, signal.SIGTERM)
             try:

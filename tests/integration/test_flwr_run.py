@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hierfedcea.checkpoint import checkpoint_arrays
 from hierfedcea.config import to_run_config
 from hierfedcea.core import StrategyState
 from hierfedcea.launch import LocalSuperLink, console_script, flwr_run
@@ -116,7 +117,10 @@ def test_flwr_run_simulation_end_to_end(tmp_path: Path):
 
     assert fleet_loss(rounds[-1]) < fleet_loss(rounds[0])
     # the global tier the server ends with moved away from the round-0 model
-    state = StrategyState.load(out / "checkpoint" / "hierfedcea-state.npz")
+    found = checkpoint_arrays(out / "checkpoint")
+    assert found is not None
+    assert found[0] == 3
+    state = StrategyState.load(found[2] / "strategy" / "hierfedcea-state.npz")
     assert state.round == 3
     start = state_arrays(initial_model(cfg))
     assert set(state.global_tier) == set(PAPER_TIER_MAP.names("global"))

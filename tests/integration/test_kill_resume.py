@@ -42,9 +42,12 @@ ROOT = Path(__file__).resolve().parents[2]
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(1800)]
 
+ROUNDS = 30
 SMALL = {
     "num-facilities": 3,
-    "num-server-rounds": 6,  # rounds after the first are fast: leave time to kill mid-way
+    # rounds after the first take ~0.1-0.3 s, and a simulation outlives its killed SuperLink
+    # by a few seconds: enough rounds that the kill still lands mid-way
+    "num-server-rounds": ROUNDS,
     "fleet.data-days": 1.0,
     "eval.round-hours": 1.0,
     "eval.final-days": 0.1,
@@ -117,7 +120,7 @@ def test_a_killed_flwr_run_resumes_from_its_checkpoint(tmp_path):
             launcher.kill()
     assert code != 0, "a run that died must not exit 0"
     assert not tagged_processes(tag), "after a crash nothing of the run may be left running"
-    assert 2 <= len(read_rounds(out)) < 5
+    assert 2 <= len(read_rounds(out)) < ROUNDS
     assert not (out / "final.json").exists()
 
     # 2. the same directory without resume: refused
@@ -138,7 +141,7 @@ def test_a_killed_flwr_run_resumes_from_its_checkpoint(tmp_path):
     assert code == 128 + signal.SIGTERM
     assert not tagged_processes(tag), "a stopped launcher leaves nothing running"
     recorded = len(read_rounds(out))
-    assert recorded < 6
+    assert recorded < ROUNDS
 
     # 4. and 5.
     with LocalSuperLink(tmp_path / "home") as link:
@@ -170,7 +173,7 @@ def test_a_killed_flwr_run_resumes_from_its_checkpoint(tmp_path):
     run_jobs(grid, reference, echo=False)
 
     got, want = read_rounds(out), read_rounds(tmp_path / "reference")
-    assert [r["round"] for r in got] == list(range(1, 7))  # none lost, none twice
+    assert [r["round"] for r in got] == list(range(1, ROUNDS + 1))  # none lost, none twice
     for g, w in zip(got, want, strict=True):
         assert {f: _plain(m) for f, m in g["facilities"].items()} == {
             f: _plain(m) for f, m in w["facilities"].items()
