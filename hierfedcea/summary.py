@@ -28,6 +28,7 @@ from typing import Any
 
 from hierfedcea.figure import FIGURE_NAME, write_figure
 from hierfedcea.outcome import JobOutcome, read_outcome
+from hierfedcea.privacy.config import REPRODUCIBLE_NOISE_WARNING
 from hierfedcea.progress import format_seconds
 
 __all__ = [
@@ -46,9 +47,7 @@ __all__ = [
 HEADER = "== hierfedcea: run summary =="
 
 #: Said whenever the run's DP noise was reproducible from the run's seed.
-REPRODUCIBLE_NOISE_NOTE = (
-    "epsilon assumes the seed is secret; a server that knows the run seed can remove the noise"
-)
+REPRODUCIBLE_NOISE_NOTE = REPRODUCIBLE_NOISE_WARNING
 
 #: Jobs listed one per line in a multi-job summary.
 MAX_JOB_LINES = 8
@@ -76,16 +75,15 @@ def reproducible_noise(job: JobOutcome) -> bool:
     the run's seed unless ``privacy.secure-rng`` drew it from the OS.
     """
     p = job.cfg.privacy
-    flag = getattr(p, "reproducible_noise", None)
-    if flag is None:
-        flag = not getattr(p, "secure_rng", False)
-    return bool(flag)
+    return bool(p.accounted and p.reproducible_noise)  # clip-only and none have no epsilon
 
 
 def _epsilon_facts(job: JobOutcome) -> list[tuple[str, str]]:
     p = job.cfg.privacy
     if p.mode == "none":
         return [("epsilon", "none: no differential privacy (privacy.mode = none)")]
+    if p.clip_only:
+        return [("epsilon", "none: clip-only control, per-example clipping without noise")]
     if not job.epsilon:
         return [("epsilon", f"not reported ({p.mode}-level DP configured)")]
     spent = " / ".join(
@@ -295,6 +293,9 @@ def finish_run(
         except Exception as err:  # a plotting failure must not hide the results
             notes.append(f"figure of {job.name} not written: {type(err).__name__}: {err}")
     lines = summary_lines(jobs, root=root, wall_seconds=wall_seconds, figures=figures)
+    # e.g. send-metrics (reproducible noise has its own note in the summary)
+    extra = {n for j in jobs for n in j.cfg.privacy.notes() if n != REPRODUCIBLE_NOISE_WARNING}
+    lines += [f"privacy: {n}" for n in sorted(extra)]
     lines += notes[:2]
     if echo:
         out = stream or sys.stdout

@@ -9,8 +9,6 @@ carry the shared tiers and metrics only.
 
 from __future__ import annotations
 
-from functools import lru_cache
-
 import torch
 from flwr.app import Context, Message, RecordDict
 from flwr.clientapp import ClientApp
@@ -20,8 +18,8 @@ from hierfedcea.clients.algorithms import Call, TieredClient, prepare_plan
 from hierfedcea.clients.baselines import PerFedAvgClient, ScaffoldClient
 from hierfedcea.clients.bundled import evaluate_bundle, train_bundle
 from hierfedcea.clients.facility import evaluate_policy, facility_data, facility_of
+from hierfedcea.clients.jobs import job_config
 from hierfedcea.clients.protocol import FACILITY_RECORD, facility_record
-from hierfedcea.config import RunConfig, from_run_config
 from hierfedcea.errors import ConfigError
 from hierfedcea.logs import configure_app_logging
 from hierfedcea.methods import method_spec
@@ -37,19 +35,6 @@ CLIENT_ALGORITHMS: dict[str, TieredClient] = {
     "scaffold": ScaffoldClient(),
     "perfedavg": PerFedAvgClient(),
 }
-
-
-@lru_cache(maxsize=32)
-def _job_configs(items: tuple[tuple[str, bool | int | float | str], ...]) -> tuple[RunConfig, ...]:
-    return tuple(from_run_config(dict(items)).job_list())
-
-
-def job_config(run_config: dict[str, bool | int | float | str], job: int) -> RunConfig:
-    """The configuration of job ``job`` of the run."""
-    jobs = _job_configs(tuple(sorted(run_config.items())))
-    if not 0 <= job < len(jobs):
-        raise ConfigError(f"job-index must be in [0, {len(jobs)}). Found {job!r}")
-    return jobs[job]
 
 
 def facility_index(context: Context) -> int:
@@ -73,7 +58,8 @@ def prepare_facility(
     for job in range(num_jobs):
         job_cfg = job_config(run_config, job)
         facility_data(job_cfg, index)
-        prepare_plan(job_cfg, index)
+        algorithm = CLIENT_ALGORITHMS[method_spec(job_cfg.strategy.name).client]
+        prepare_plan(job_cfg, index, algorithm.private_steps(job_cfg))
     cfg = job_config(run_config, 0)
     evaluate_policy(
         cfg, index, default_policy(facility_of(cfg, index)), days=0.01, start_day=0, final=False

@@ -28,7 +28,7 @@ from collections.abc import Callable
 from functools import partial
 from logging import ERROR
 
-from flwr.app import Context, Error, Message, MetricRecord, RecordDict
+from flwr.app import Context, Error, Message, RecordDict
 from flwr.common.constant import ErrorCode
 from flwr.supercore import log
 
@@ -129,18 +129,18 @@ def _train_together(jobs: dict[int, tuple[Call, TieredClient]]) -> dict[int, Out
         return out
     share = (time.perf_counter() - t0) / max(len(specs), 1)
     for (job, (algorithm, round_, begin_s)), outcome in zip(begun.items(), outcomes, strict=True):
-        t1 = time.perf_counter()
-        try:
-            content = algorithm.finish_train(round_, outcome.result, outcome.params)
-        except Exception as err:
-            out[job] = _error(job, err)
-            continue
-        # this job's own handling plus its share of the batched round (not the others')
-        seconds = begin_s + share + time.perf_counter() - t1
-        metrics = content.metric_records.get("metrics")
-        if isinstance(metrics, MetricRecord):
-            metrics["client-seconds"] = seconds
-        out[job] = content
+        # client-seconds: this job's own handling plus its share of the batched round (not
+        # the others'); a monitoring metric like any other (the facility's store by default)
+        out[job] = _guarded(
+            job,
+            partial(
+                algorithm.finish_train,
+                round_,
+                outcome.result,
+                outcome.params,
+                elapsed=begin_s + share,
+            ),
+        )
     return out
 
 
