@@ -9,8 +9,9 @@ from typing import Any
 
 import dp_accounting
 import numpy as np
-from flwr.app import ConfigRecord, Message, MessageType, RecordDict
+from flwr.app import ConfigRecord, Error, Message, MessageType, RecordDict
 
+from hierfedcea.bundle import is_bundle, job_message, unpack
 from hierfedcea.client_app import app as client_app
 from hierfedcea.clients.protocol import shared_record
 from hierfedcea.clients.run_privacy import stored_states
@@ -75,6 +76,21 @@ class Spy:
         assert self._grid is not None
         sent = {m.metadata.message_id: m for m in self._grid.pushed}
         msg = sent[reply.metadata.reply_to_message_id]
+        if is_bundle(msg.content) and not reply.has_error():  # one reply per job inside
+            parts = unpack(msg.content)
+            for job, part in unpack(reply.content).items():
+                own = job_message(msg, parts[job])  # type: ignore[arg-type]
+                one = (
+                    Message(part, reply_to=own)
+                    if isinstance(part, Error)
+                    else job_message(reply, part)
+                )
+                self._add(own, node, one)
+            return reply
+        self._add(msg, node, reply)
+        return reply
+
+    def _add(self, msg: Message, node: int, reply: Message) -> None:
         config = msg.content.config_records.get("config")
         assert config is not None
         self.replies.append(
@@ -86,7 +102,6 @@ class Spy:
                 reply,
             )
         )
-        return reply
 
     def of(self, kind: str, job: str | None = None) -> list[Reply]:
         """Replies to ``kind`` messages (of ``job``), in arrival order."""

@@ -80,7 +80,8 @@ def test_monitoring_metrics_stay_at_the_facility_but_reach_the_simulation_record
     run(small(), tmp_path, spy)
     for reply in spy.replies:
         keys = set(reply.metrics)
-        assert keys, reply.kind
+        if reply.kind != "query":  # the preparation queries carry no metrics at all
+            assert keys, reply.kind
         assert all(is_public(k) for k in keys), sorted(k for k in keys if not is_public(k))
         assert "train-loss" not in keys
         assert "client-seconds" not in keys
