@@ -26,6 +26,7 @@ from hierfedcea.sim.control import (
     KIND_CALLABLE,
     KIND_FIXED,
     KIND_MLP,
+    KIND_MLP_IA,
     KIND_ORACLE,
     commands,
     temperature_feedforward,
@@ -168,7 +169,8 @@ def _policy_rows(
         return KIND_FIXED, pol, pnom, None
     if isinstance(policy, MLPPolicy):
         pol[:36] = policy.flat
-        return KIND_MLP, pol, pnom, None
+        kind = KIND_MLP_IA if policy.feature_mode == "integral-action" else KIND_MLP
+        return kind, pol, pnom, None
     if isinstance(policy, OraclePolicy):
         return KIND_ORACLE, pol, facility_params(policy.facility), None
     if not callable(policy):

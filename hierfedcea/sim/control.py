@@ -71,6 +71,7 @@ __all__ = [
     "KIND_CALLABLE",
     "KIND_FIXED",
     "KIND_MLP",
+    "KIND_MLP_IA",
     "KIND_ORACLE",
     "commands",
     "features",
@@ -81,7 +82,9 @@ __all__ = [
     "vpd_control",
 ]
 
-KIND_FIXED, KIND_MLP, KIND_ORACLE, KIND_CALLABLE = 0, 1, 2, 3
+#: Policy kinds of the kernel; KIND_MLP_IA is the MLP whose feature 6 is the integral action
+#: ``Ki I`` (``MLPPolicy(feature_mode="integral-action")``) instead of the integrator ``I``.
+KIND_FIXED, KIND_MLP, KIND_ORACLE, KIND_CALLABLE, KIND_MLP_IA = 0, 1, 2, 3, 4
 HUMID_VENT = 0.25  # fraction of the vent area the VPD loop may open in greenhouses
 TRACK_DT = 10.0  # control period of the anti-windup tracking term (s), = plant.DT_S
 _C0, _C1, _C2, _C3, _C4, _C5, _C6 = (float(c) for c in FEATURE_CENTER)

@@ -36,7 +36,15 @@ from numpy.typing import NDArray
 
 from hierfedcea.sim import layout as L  # noqa: N812  (L.P_..., L.S_...: the layout's names)
 from hierfedcea.sim._jit import njit_cached
-from hierfedcea.sim.control import KIND_FIXED, KIND_MLP, KIND_ORACLE, features, mlp_gains, set_gains
+from hierfedcea.sim.control import (
+    KIND_FIXED,
+    KIND_MLP,
+    KIND_MLP_IA,
+    KIND_ORACLE,
+    features,
+    mlp_gains,
+    set_gains,
+)
 from hierfedcea.sim.kernel import (
     BUF_MASK,
     SLOW_EVERY,
@@ -92,6 +100,8 @@ def _lane_step(j, k, x, c_day, c_upd, c_rec, c_slow, views, arrays, consts):  # 
             kp, ki, kd = mlp_gains(pol[j], x0, x1, x2, x3, x4, x5, x6)
         elif kind == KIND_ORACLE:
             kp, ki, kd = oracle_gains(pn, x0, x1, x2, x3, x4, x5, x6, dt)
+        elif kind == KIND_MLP_IA:  # the MLP on the integral action Ki I instead of I
+            kp, ki, kd = mlp_gains(pol[j], x0, x1, x2, x3, x4, x5, s[L.S_KI] * x6)
         else:
             kp, ki, kd = gains_in[j, 0], gains_in[j, 1], gains_in[j, 2]
         set_gains(s, kp * pol[j, 36], ki * pol[j, 37], kd * pol[j, 38], k == 0)
@@ -190,10 +200,12 @@ def lane_features(P: Arr, S: Arr, k: int, dt: float) -> NDArray[np.float64]:
     return np.stack([np.asarray(v, dtype=np.float64) for v in features(S.T, target)], axis=1)
 
 
-def _gains_numpy(kind: Arr, pol: Arr, pn: Arr, gains_in: Arr, xs: Any, dt: float) -> Arr:
+def _gains_numpy(
+    kind: Arr, pol: Arr, pn: Arr, gains_in: Arr, xs: Any, ki_now: Arr, dt: float
+) -> Arr:
     """(3, n) gains of every lane from its policy kind (the numpy path's dispatch)."""
     out = np.zeros((3, kind.size))
-    for k_ in (KIND_FIXED, KIND_MLP, KIND_ORACLE, 3):
+    for k_ in (KIND_FIXED, KIND_MLP, KIND_ORACLE, 3, KIND_MLP_IA):
         mask = kind == k_
         if not mask.any():
             continue
@@ -207,6 +219,9 @@ def _gains_numpy(kind: Arr, pol: Arr, pn: Arr, gains_in: Arr, xs: Any, dt: float
             g = oracle_gains(
                 pn[:, mask], sub[0], sub[1], sub[2], sub[3], sub[4], sub[5], sub[6], dt
             )
+        elif k_ == KIND_MLP_IA:
+            ia = np.asarray(ki_now)[mask] * sub[6]
+            g = mlp_gains(pol[mask].T, sub[0], sub[1], sub[2], sub[3], sub[4], sub[5], ia)
         else:
             g = gains_in[mask].T
         out[:, mask] = np.asarray(g)
@@ -234,7 +249,7 @@ def run_numpy(
         day, target, t_sp = schedule(p, (k % spd) * (dt / 3600.0))
         lamp = day * (ghi < p[L.P_LAMP_OFF])
         if k % upd == 0:
-            gains = _gains_numpy(KIND, POL, pn, GAINS, features(s, target), dt)
+            gains = _gains_numpy(KIND, POL, pn, GAINS, features(s, target), s[L.S_KI], dt)
             set_gains(s, gains[0], gains[1], gains[2], k == 0)
         u, *cmds = control_step(p, s, target, t_sp, lamp, ghi, t_out, dt)
         slot = k & BUF_MASK

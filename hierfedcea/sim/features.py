@@ -25,6 +25,15 @@ index  name    unit          centre  scale
 2      ``kd``  s kPa-1       900     700
 =====  ======  ============  ======  =====
 
+Feature modes (:data:`FEATURE_MODES`): ``"paper"`` is the table above.  ``"integral-action"``
+replaces feature 6 by the integral action ``Ki I`` of the VPD loop (dimensionless, the part
+of the actuator command the integrator carries, ``|Ki I| <= 1``), centre
+:data:`INTEGRAL_ACTION_CENTER`, scale :data:`INTEGRAL_ACTION_SCALE`.  At steady state
+``Ki I`` is the load the actuator must carry whatever the gains, so it does not depend on
+the controller that logged the data, where the integrator ``I`` itself scales with ``1 / Ki``
+(measured in ``docs/simulator.md``).  The compiled kernel keeps the paper's scaling;
+:func:`kernel_first_layer` folds a mode's scaling of feature 6 into the first layer.
+
 Scaled value = (value - centre) / scale.  The centres and scales are the rounded mean and
 standard deviation of the features and of the oracle gains over the default 30-facility
 full-heterogeneity fleet run by its incumbent (commissioning-default) controllers on days
@@ -42,6 +51,7 @@ from hierfedcea.errors import ConfigError
 
 __all__ = [
     "FEATURE_CENTER",
+    "FEATURE_MODES",
     "FEATURE_NAMES",
     "FEATURE_SCALE",
     "FEATURE_UNITS",
@@ -50,7 +60,13 @@ __all__ = [
     "GAIN_NAMES",
     "GAIN_SCALE",
     "GAIN_UNITS",
+    "INTEGRAL_ACTION_CENTER",
+    "INTEGRAL_ACTION_SCALE",
+    "check_feature_mode",
     "check_features",
+    "feature_center",
+    "feature_scale",
+    "kernel_first_layer",
     "scale_features",
     "scale_gains",
     "unscale_gains",
@@ -60,6 +76,14 @@ FEATURE_NAMES: tuple[str, ...] = ("t_air", "rh", "t_leaf", "co2", "ppfd", "e_vpd
 FEATURE_UNITS: tuple[str, ...] = ("degC", "%", "degC", "ppm", "umol m-2 s-1", "kPa", "kPa s")
 FEATURE_CENTER = np.array([22.0, 65.0, 22.0, 800.0, 300.0, 0.0, 1000.0])
 FEATURE_SCALE = np.array([5.0, 15.0, 5.0, 400.0, 300.0, 0.15, 1500.0])
+
+#: Feature modes: the paper's 7 features, or feature 6 replaced by the integral action.
+FEATURE_MODES: tuple[str, ...] = ("paper", "integral-action")
+#: Centre and scale of the integral action Ki I (dimensionless): the rounded mean and standard
+#: deviation over the default fleet's operating points (days 0, 100, 200, 300, under the
+#: commissioning default and the SIMC oracle: 0.46 +- 0.33, 5th-95th percentile -0.01-0.92).
+INTEGRAL_ACTION_CENTER = 0.45
+INTEGRAL_ACTION_SCALE = 0.33
 
 GAIN_NAMES: tuple[str, ...] = ("kp", "ki", "kd")
 GAIN_UNITS: tuple[str, ...] = ("kPa-1", "kPa-1 s-1", "s kPa-1")
@@ -93,9 +117,53 @@ def check_features(x: ArrayLike) -> FloatArray:
     return _check_matrix(x, FEATURE_NAMES, "features")
 
 
-def scale_features(x: ArrayLike) -> FloatArray:
-    """Scaled features (x - FEATURE_CENTER) / FEATURE_SCALE of a physical (n, 7) array."""
-    return np.asarray((check_features(x) - FEATURE_CENTER) / FEATURE_SCALE, dtype=np.float64)
+def check_feature_mode(mode: str) -> str:
+    """``mode`` if it is one of :data:`FEATURE_MODES`, else raise ConfigError."""
+    if mode not in FEATURE_MODES:
+        raise ConfigError(f"feature mode must be one of {FEATURE_MODES}. Found {mode!r}")
+    return mode
+
+
+def feature_center(mode: str = "paper") -> FloatArray:
+    """The (7,) centres of the features of ``mode``."""
+    out = FEATURE_CENTER.copy()
+    if check_feature_mode(mode) == "integral-action":
+        out[6] = INTEGRAL_ACTION_CENTER
+    return out
+
+
+def feature_scale(mode: str = "paper") -> FloatArray:
+    """The (7,) scales of the features of ``mode``."""
+    out = FEATURE_SCALE.copy()
+    if check_feature_mode(mode) == "integral-action":
+        out[6] = INTEGRAL_ACTION_SCALE
+    return out
+
+
+def scale_features(x: ArrayLike, mode: str = "paper") -> FloatArray:
+    """Scaled features (x - centre) / scale of a physical (n, 7) array of feature ``mode``."""
+    return np.asarray(
+        (check_features(x) - feature_center(mode)) / feature_scale(mode), dtype=np.float64
+    )
+
+
+def kernel_first_layer(
+    W1: ArrayLike, b1: ArrayLike, mode: str = "paper"
+) -> tuple[FloatArray, FloatArray]:
+    """First layer (W1 (3, 7), b1 (3,)) of a ``mode`` model rewritten for the paper's scaling.
+
+    The compiled kernel scales every feature with :data:`FEATURE_CENTER` and
+    :data:`FEATURE_SCALE`; a model trained on ``mode``'s scaling of feature 6 gives the same
+    hidden pre-activations with ``W1'[:, 6] = W1[:, 6] S / s`` and
+    ``b1' = b1 + W1[:, 6] (C - c) / s`` (``C, S`` the paper's, ``c, s`` the mode's centre and
+    scale of feature 6).  Identity for ``"paper"``.
+    """
+    w = np.array(W1, dtype=np.float64)
+    b = np.array(b1, dtype=np.float64)
+    c, sc = feature_center(mode)[6], feature_scale(mode)[6]
+    b = b + w[:, 6] * (FEATURE_CENTER[6] - c) / sc
+    w[:, 6] = w[:, 6] * FEATURE_SCALE[6] / sc
+    return w, b
 
 
 def scale_gains(y: ArrayLike) -> FloatArray:

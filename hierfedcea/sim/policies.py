@@ -5,7 +5,8 @@ per facility at each gain update).  The classes here are also recognised by the 
 and computed inside the compiled kernel, so they cost nothing per step:
 
 * :class:`FixedGainPolicy` - constant gains (the incumbent / commissioning controllers);
-* :class:`MLPPolicy` - the paper's eq. (1) 7-3-3 MLP on scaled features, gains unscaled;
+* :class:`MLPPolicy` - the paper's eq. (1) 7-3-3 MLP on scaled features, gains unscaled
+  (feature 6 the integrator, or the integral action ``Ki I`` in ``"integral-action"`` mode);
 * :class:`~hierfedcea.sim.oracle.OraclePolicy` - SIMC target gains (:func:`oracle_policy`);
 * :class:`ScaledPolicy` - any of these with its gains multiplied by constant factors.
 """
@@ -22,7 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from hierfedcea.errors import ConfigError
 from hierfedcea.sim.control import mlp_gains
-from hierfedcea.sim.features import check_features
+from hierfedcea.sim.features import check_feature_mode, check_features, kernel_first_layer
 from hierfedcea.sim.fleet import Facility
 from hierfedcea.sim.oracle import OraclePolicy, commissioning_gains, oracle_policy
 
@@ -90,29 +91,43 @@ class MLPPolicy:
     W1, b1, W2, b2 : array_like
         (3, 7), (3,), (3, 3), (3,) weights in the paper's layout
         (``hierfedcea.model.paper_view`` of a trained ``PIDMLP``).
+    feature_mode : str
+        The features the model was trained on (:data:`hierfedcea.sim.features.FEATURE_MODES`):
+        ``"paper"`` (feature 6 the integrator I) or ``"integral-action"`` (feature 6 ``Ki I``,
+        with its own scaling; the kernel computes it from the running gains).
     """
 
     W1: FloatArray
     b1: FloatArray
     W2: FloatArray
     b2: FloatArray
+    feature_mode: str = "paper"
 
     def __post_init__(self) -> None:
         for name, shape in (("W1", (3, 7)), ("b1", (3,)), ("W2", (3, 3)), ("b2", (3,))):
             object.__setattr__(self, name, _finite_array(name, getattr(self, name), shape))
+        check_feature_mode(self.feature_mode)
 
     @classmethod
-    def from_paper_view(cls, view: Mapping[str, ArrayLike]) -> MLPPolicy:
+    def from_paper_view(
+        cls, view: Mapping[str, ArrayLike], feature_mode: str = "paper"
+    ) -> MLPPolicy:
         """Build from a ``{"W1", "b1", "W2", "b2"}`` mapping (``hierfedcea.model.paper_view``)."""
-        return cls(*(np.asarray(view[k], dtype=np.float64) for k in ("W1", "b1", "W2", "b2")))
+        w1, b1, w2, b2 = (np.asarray(view[k], dtype=np.float64) for k in ("W1", "b1", "W2", "b2"))
+        return cls(w1, b1, w2, b2, feature_mode=feature_mode)
 
     @property
     def flat(self) -> FloatArray:
-        """The 36 parameters in kernel order: W1 row-major, b1, W2 row-major, b2."""
-        return np.concatenate([self.W1.ravel(), self.b1, self.W2.ravel(), self.b2])
+        """The 36 kernel parameters: W1 row-major, b1, W2 row-major, b2, in the paper's scaling.
+
+        A model of another feature mode has its scaling of feature 6 folded into W1 and b1
+        (:func:`hierfedcea.sim.features.kernel_first_layer`).
+        """
+        w1, b1 = kernel_first_layer(self.W1, self.b1, self.feature_mode)
+        return np.concatenate([w1.ravel(), b1, self.W2.ravel(), self.b2])
 
     def __call__(self, x: ArrayLike) -> FloatArray:
-        """Gains [Kp, Ki, Kd] (physical, unclipped) at features ``x``."""
+        """Gains [Kp, Ki, Kd] (physical, unclipped) at features ``x`` (of its feature mode)."""
         arr = check_features(x)
         w = self.flat[:, None]
         return np.stack([np.asarray(g) for g in mlp_gains(w, *arr.T)], axis=1)
