@@ -12,6 +12,8 @@ Main entry points:
   facilities at once, numba-accelerated;
 * :func:`oracle_policy`, :func:`default_policy`, :class:`FixedGainPolicy`,
   :class:`MLPPolicy`, :class:`ScaledPolicy` - policies;
+* :func:`tuned_oracle` - the SIMC oracle with per-facility multipliers tuned in closed loop
+  (:mod:`hierfedcea.sim.tuning`, cached on disk);
 * :func:`make_dataset`, :func:`reference_dataset` - training data and the server's
   physics reference set;
 * :mod:`hierfedcea.sim.features` - the 7 features, 3 gains and their scaling;
@@ -53,6 +55,7 @@ from hierfedcea.sim.psychro import (
     vpd_kpa,
 )
 from hierfedcea.sim.results import FacilityMetrics, SimulationResult, Traces
+from hierfedcea.sim.tuning import oracle_labels, tuned_oracle
 from hierfedcea.sim.weather import CLIMATE_ZONES, ClimateZone, weather_series
 
 __all__ = [
@@ -87,12 +90,14 @@ __all__ = [
     "make_dataset",
     "make_facility",
     "make_fleet",
+    "oracle_labels",
     "oracle_policy",
     "reference_dataset",
     "saturation_vapor_pressure_kpa",
     "scale_features",
     "scale_gains",
     "simulate",
+    "tuned_oracle",
     "unscale_gains",
     "vapor_pressure_kpa",
     "vpd_kpa",

@@ -9,6 +9,16 @@ leaf temperature, CO2, PPFD, VPD error and the integrator), i.e. paper eq. (2)'s
 Windows are prefix-consistent: the first day of a 2-day dataset is the 1-day dataset, so a
 newcomer's data can grow day by day.
 
+Two choices make the data of the project's two protocols (``docs/protocol.md``):
+
+* ``labels`` (:data:`LABEL_MODES`): ``"simc"`` labels with the SIMC oracle at the true
+  operating point including the logging controller's integrator (the paper protocol);
+  ``"tuned"`` with the closed-loop tuned oracle of :mod:`hierfedcea.sim.tuning`, at the
+  integrator that oracle would hold for the load the loop carries (``oracle_labels``), so a
+  label does not depend on which controller logged the state;
+* ``features`` (:data:`hierfedcea.sim.features.FEATURE_MODES`): ``"paper"`` or
+  ``"integral-action"`` (feature 6 is ``Ki I`` instead of ``I``).
+
 :func:`reference_dataset` is the FLTrust-style trust reference of the strategy: operating
 points of nominal reference facilities (each crop in climate zone 4A with the integrated
 HVAC-D profile, nominal size) drawn around their set points from physics alone (the leaf
@@ -27,13 +37,41 @@ from hierfedcea.errors import ConfigError
 from hierfedcea.sim import layout as L  # noqa: N812  (L.P_..., L.S_...: the layout's names)
 from hierfedcea.sim.closed_loop import simulate
 from hierfedcea.sim.crops import CROPS
+from hierfedcea.sim.features import check_feature_mode
 from hierfedcea.sim.fleet import Facility, make_facility
-from hierfedcea.sim.oracle import oracle_policy
+from hierfedcea.sim.oracle import OraclePolicy, oracle_policy
 from hierfedcea.sim.plant import DT_S, facility_params, steady_transpiration
-from hierfedcea.sim.policies import Policy, default_policy
+from hierfedcea.sim.policies import Policy, ScaledPolicy, default_policy
 from hierfedcea.sim.psychro import _es_kpa, _w_from_e
+from hierfedcea.sim.tuning import consistent_integrator, oracle_labels, tuned_oracle
 
-__all__ = ["SAMPLE_EVERY_S", "Dataset", "make_dataset", "reference_dataset"]
+__all__ = [
+    "LABEL_MODES",
+    "SAMPLE_EVERY_S",
+    "Dataset",
+    "check_label_mode",
+    "make_dataset",
+    "reference_dataset",
+]
+
+#: Label modes: the SIMC oracle as logged (paper) or the closed-loop tuned oracle.
+LABEL_MODES: tuple[str, ...] = ("simc", "tuned")
+
+
+def check_label_mode(mode: str) -> str:
+    """``mode`` if it is one of :data:`LABEL_MODES`, else raise ConfigError."""
+    if mode not in LABEL_MODES:
+        raise ConfigError(f"label mode must be one of {LABEL_MODES}. Found {mode!r}")
+    return mode
+
+
+def _label_oracle(
+    facility: Facility, labels: str, oracle: OraclePolicy | ScaledPolicy | None
+) -> OraclePolicy | ScaledPolicy:
+    if oracle is not None:
+        return oracle
+    return oracle_policy(facility) if labels == "simc" else tuned_oracle(facility)
+
 
 SAMPLE_EVERY_S = 860.0
 
@@ -93,6 +131,9 @@ def make_dataset(
     *,
     policy: Policy | None = None,
     sample_every_s: float = SAMPLE_EVERY_S,
+    labels: str = "simc",
+    features: str = "paper",
+    oracle: OraclePolicy | ScaledPolicy | None = None,
 ) -> Dataset:
     """Closed-loop samples of ``facility`` over ``days`` from ``start_day``.
 
@@ -110,6 +151,12 @@ def make_dataset(
         commissioning default, :func:`~hierfedcea.sim.policies.default_policy`).
     sample_every_s : float
         Sampling period of every zone (s, a multiple of 10 s).
+    labels : {"simc", "tuned"}
+        The oracle of the labels (module docstring).
+    features : {"paper", "integral-action"}
+        Feature 6: the integrator I (kPa s) or the integral action Ki I.
+    oracle : OraclePolicy or ScaledPolicy, optional
+        Label with this oracle instead (``"tuned"`` semantics unless ``labels="simc"``).
 
     Returns
     -------
@@ -121,6 +168,8 @@ def make_dataset(
         raise ConfigError(f"days must be > 0. Found {days!r}")
     if days * 86400.0 < sample_every_s:
         raise ConfigError(f"days={days!r} is shorter than one sampling period ({sample_every_s} s)")
+    check_label_mode(labels)
+    check_feature_mode(features)
     pol = default_policy(facility) if policy is None else policy
     res = simulate([facility], [pol], days=days, seed=seed, start_day=start_day,
                    trace_every_s=sample_every_s)  # fmt: skip
@@ -128,8 +177,16 @@ def make_dataset(
     data = res.traces.data  # (zones, samples, channels)
     n_zones, n_samples, _ = data.shape
     flat = data.transpose(1, 0, 2).reshape(n_zones * n_samples, -1)  # time-major order
-    x = flat[:, L.T_X0 : L.T_X6 + 1]
-    y = oracle_policy(facility)(flat[:, L.T_XT0 : L.T_XT6 + 1])
+    x = flat[:, L.T_X0 : L.T_X6 + 1].copy()
+    integral_action = flat[:, L.T_KI] * flat[:, L.T_XT6]  # the controller's own state
+    if features == "integral-action":
+        x[:, 6] = integral_action
+    truth = flat[:, L.T_XT0 : L.T_XT6 + 1]
+    label_oracle = _label_oracle(facility, labels, oracle)
+    if labels == "simc" and oracle is None:
+        y = label_oracle(truth)
+    else:
+        y = oracle_labels(label_oracle, truth, integral_action)
     t = flat[:, L.T_TS] + start_day * 86400.0
     zone = np.tile(np.arange(n_zones, dtype=np.int64), n_samples)
     return Dataset(x.astype(np.float32), y.astype(np.float32), t, zone, facility.facility_id)
@@ -139,7 +196,9 @@ def _reference_facilities() -> list[Facility]:
     return [make_facility(c, "4A", "integrated_hvacd", seed=0) for c in sorted(CROPS)]
 
 
-def reference_dataset(num_samples: int = 512, seed: int = 0) -> tuple[F32, F32]:
+def reference_dataset(
+    num_samples: int = 512, seed: int = 0, *, labels: str = "simc", features: str = "paper"
+) -> tuple[F32, F32]:
     """The server's physics reference set: (X (n, 7) float32, Y (n, 3) float32).
 
     Parameters
@@ -148,7 +207,12 @@ def reference_dataset(num_samples: int = 512, seed: int = 0) -> tuple[F32, F32]:
         Number of operating points (>= 1), spread evenly over the six reference facilities.
     seed : int
         Seed of the operating points (>= 0).
+    labels, features : str
+        As :func:`make_dataset` (the tuned oracle of each reference facility for ``"tuned"``;
+        feature 6 the steady integral action for ``"integral-action"``).
     """
+    check_label_mode(labels)
+    check_feature_mode(features)
     if isinstance(num_samples, bool) or not isinstance(num_samples, int | np.integer):
         raise ConfigError(f"num_samples must be an integer. Found {num_samples!r}")
     if num_samples < 1:
@@ -182,10 +246,17 @@ def reference_dataset(num_samples: int = 512, seed: int = 0) -> tuple[F32, F32]:
         u_ss = np.clip(need / p[L.P_DCAP], 0.0, 1.0)
         x = np.column_stack([t, 100.0 * e_a / es, t_leaf, co2, ppfd,
                              rng.normal(0.0, 0.08, n), np.full(n, 100.0)])  # fmt: skip
-        oracle = oracle_policy(fac)
-        for _ in range(2):
-            x[:, 6] = u_ss / oracle(x)[:, 1]
-        xs[rows], ys[rows] = x, oracle(x)
+        if labels == "simc":
+            oracle = oracle_policy(fac)
+            for _ in range(2):
+                x[:, 6] = u_ss / oracle(x)[:, 1]
+            y = oracle(x)
+        else:
+            y = oracle_labels(tuned_oracle(fac), x, u_ss)
+            x[:, 6] = consistent_integrator(tuned_oracle(fac), x, u_ss)
+        if features == "integral-action":
+            x[:, 6] = u_ss
+        xs[rows], ys[rows] = x, y
     return xs.astype(np.float32), ys.astype(np.float32)
 
 
