@@ -17,6 +17,9 @@ the round's replies into the next state and a :class:`~hierfedcea.core.report.Ro
 5. tier 2: ``θ_Cj += Σ_{k∈C_j} n_k Δ_C,k / Σ n_i`` for each cluster with contributors;
 6. refinement on cadence (:func:`~hierfedcea.core.clustering.should_refine`) with the round's
    tier-2 deltas; moved facilities are sent their new cluster's model from the next round.
+   With ``params.refinement == "smoothed"`` (ours) every round after the warm-up adds its
+   similarities to the state's memory and refinement decides on their mean, with hysteresis
+   (:func:`~hierfedcea.core.clustering.refine_smoothed`).
 
 Arithmetic is float64; results are cast back to each parameter's stored dtype.
 """
@@ -31,7 +34,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from hierfedcea.core.aggregation import trust_weighted_delta, weighted_mean
-from hierfedcea.core.clustering import cluster_for_family, refine, should_refine
+from hierfedcea.core.clustering import (
+    cluster_for_family,
+    flip_backs,
+    refine,
+    refine_smoothed,
+    should_refine,
+)
 from hierfedcea.core.cohort import new_cluster_tier
 from hierfedcea.core.params import HierFedCEAParams
 from hierfedcea.core.report import FacilityOutcome, RoundReport
@@ -253,21 +262,28 @@ def aggregate_round(
         clusters[cid] = _apply(layout, C, clusters[cid], cdelta)
         c_weights.update(_weights(ids, nk))
 
-    # refinement on cadence, with this round's tier-2 deltas
+    # refinement on cadence, with this round's tier-2 deltas (or, smoothed, their memory)
     refinement = None
-    if (
-        params.refine
-        and layout.size(C) > 0
-        and should_refine(rnd, params.t_warm, params.refine_every)
-    ):
-        refinement = refine(
-            registry.assignment(),
-            {f: deltas[f][C] for f in contrib},
-            params.tau,
-            params.min_cluster_size,
-        )
+    memory = state.similarity
+    can_refine = params.refine and layout.size(C) > 0
+    smoothed = params.refinement == "smoothed"
+    tier2 = {f: deltas[f][C] for f in contrib}
+    if can_refine and smoothed and rnd > params.t_warm and tier2:
+        memory = memory.observe(registry.assignment(), tier2)
+    if can_refine and should_refine(rnd, params.t_warm, params.refine_every):
+        if smoothed:
+            refinement, memory = refine_smoothed(
+                registry.assignment(),
+                memory,
+                params.tau,
+                params.min_cluster_size,
+                params.hysteresis,
+            )
+        else:
+            refinement = refine(registry.assignment(), tier2, params.tau, params.min_cluster_size)
         registry = registry.reassign(refinement.assignment)
     moves = refinement.moves if refinement is not None else ()
+    flipped = flip_backs((m for h in state.history for m in h.moves), moves)
 
     outcomes = tuple(
         r
@@ -293,6 +309,7 @@ def aggregate_round(
         clusters,
         registry,
         (*state.history, HistoryEntry(rnd, status, moves)),
+        memory,
     )
     report = RoundReport(
         rnd,
@@ -304,5 +321,6 @@ def aggregate_round(
         refinement is not None,
         moves,
         None if refinement is None else refinement.similarity,
+        flipped,
     )
     return new_state, report

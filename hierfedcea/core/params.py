@@ -7,7 +7,13 @@ from typing import Any
 
 from hierfedcea.core.validation import require_bool, require_choice, require_int, require_real
 
-__all__ = ["NEW_CLUSTER_INITS", "HierFedCEAParams"]
+__all__ = ["NEW_CLUSTER_INITS", "REFINEMENT_RULES", "HierFedCEAParams"]
+
+#: Cluster-refinement rules: the paper's (one round's tier-2 updates, a move when the gain
+#: exceeds tau) or ours, ``"smoothed"`` (:mod:`hierfedcea.core.clustering`): similarities
+#: averaged over the rounds since the last refinement, a hysteresis margin against moving
+#: back, and a handoff for movers.
+REFINEMENT_RULES: tuple[str, ...] = ("paper", "smoothed")
 
 #: How the model of a cluster created for a newcomer's unknown crop family starts:
 #: ``"fleet-mean"`` the member-count-weighted mean of the existing cluster models (fleet
@@ -45,6 +51,11 @@ class HierFedCEAParams:
         FedProx weight sent to the facilities, >= 0 (paper 0.01); not used by the server step.
     new_cluster_init : str
         One of :data:`NEW_CLUSTER_INITS`.
+    refinement : str
+        One of :data:`REFINEMENT_RULES` (default the paper's).
+    hysteresis : float
+        ``"smoothed"`` only: a facility that moved needs a gain above ``tau + hysteresis``
+        to move again, in [0, 1].
     """
 
     tau: float = 0.15
@@ -57,6 +68,8 @@ class HierFedCEAParams:
     refine: bool = True
     proximal_mu: float = 0.01
     new_cluster_init: str = "fleet-mean"
+    refinement: str = "paper"
+    hysteresis: float = 0.1
 
     def __post_init__(self) -> None:
         require_real("tau", self.tau, 0.0, 1.0)
@@ -69,6 +82,8 @@ class HierFedCEAParams:
         require_bool("refine", self.refine)
         require_real("proximal_mu", self.proximal_mu, 0.0)
         require_choice("new_cluster_init", self.new_cluster_init, NEW_CLUSTER_INITS)
+        require_choice("refinement", self.refinement, REFINEMENT_RULES)
+        require_real("hysteresis", self.hysteresis, 0.0, 1.0)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly copy of the fields."""

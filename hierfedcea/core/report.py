@@ -78,6 +78,8 @@ class RoundReport:
         Reassignments applied by refinement.
     similarity : SimilarityMatrix or None
         The refinement's similarity matrix, when it ran.
+    flip_backs : tuple of Move
+        The moves that return a facility to the cluster it last left.
     """
 
     round: int
@@ -89,6 +91,7 @@ class RoundReport:
     refined: bool = False
     moves: tuple[Move, ...] = ()
     similarity: SimilarityMatrix | None = None
+    flip_backs: tuple[Move, ...] = ()
 
     @property
     def global_kept(self) -> bool:
@@ -124,6 +127,7 @@ class RoundReport:
             "clusters_created": list(self.clusters_created),
             "refined": self.refined,
             "moves": [asdict(m) for m in self.moves],
+            "flip_backs": [asdict(m) for m in self.flip_backs],
             "similarity": None
             if sim is None
             else {

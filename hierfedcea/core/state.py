@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from hierfedcea.core.clustering import Move
+from hierfedcea.core.clustering import Move, SimilarityMemory
 from hierfedcea.core.cohort import Registry
 from hierfedcea.errors import ConfigError
 from hierfedcea.tiers import Tier, TierLayout, TierMap
@@ -98,6 +98,8 @@ class StrategyState:
         Every facility seen, with its cluster.
     history : tuple of HistoryEntry
         One entry per aggregated round.
+    similarity : SimilarityMemory
+        Similarities since the last refinement (the smoothed refinement rule; empty else).
     """
 
     layout: TierLayout
@@ -107,6 +109,7 @@ class StrategyState:
     cluster_tiers: Mapping[str, ArrayMap]
     registry: Registry = field(default_factory=Registry)
     history: tuple[HistoryEntry, ...] = ()
+    similarity: SimilarityMemory = field(default_factory=SimilarityMemory)
 
     def __post_init__(self) -> None:
         if isinstance(self.round, bool) or not isinstance(self.round, int) or self.round < 0:
@@ -184,6 +187,7 @@ class StrategyState:
                 }
                 for h in self.history
             ],
+            "similarity": self.similarity.to_dict(),
         }
 
     @classmethod
@@ -210,6 +214,7 @@ class StrategyState:
             data["cluster_tiers"],
             Registry.from_list(data["registry"]),
             history,
+            SimilarityMemory.from_dict(data.get("similarity") or {}),
         )
 
     def save(self, path: str | os.PathLike[str]) -> Path:

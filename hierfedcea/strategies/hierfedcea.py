@@ -55,6 +55,7 @@ from hierfedcea.core import (
     aggregate_round,
     arrays_for,
 )
+from hierfedcea.core.clustering import flip_backs
 from hierfedcea.errors import ConfigError
 from hierfedcea.strategies.records import (
     FACILITY_RECORD,
@@ -238,8 +239,20 @@ class HierFedCEA(Strategy):
         return int(self.state.round)
 
     def last_report(self) -> dict[str, Any]:
-        """What the last ``aggregate_train`` did (trust scores, clusters, moves, rejections)."""
-        return {} if self._report is None else self._report.to_dict()
+        """What the last ``aggregate_train`` did (trust scores, clusters, moves, rejections).
+
+        ``moves_total`` and ``flip_backs_total`` count the run's refinement moves so far and
+        those that returned a facility to the cluster it had last left.
+        """
+        if self._report is None:
+            return {}
+        history = self._require_state().history
+        flips = sum(
+            len(flip_backs([m for e in history[:i] for m in e.moves], h.moves))
+            for i, h in enumerate(history)
+        )
+        moves = sum(len(h.moves) for h in history)
+        return {**self._report.to_dict(), "moves_total": moves, "flip_backs_total": flips}
 
     # ------------------------------------------------------------------ helpers
     def _ensure_state(self, arrays: ArrayRecord) -> None:
@@ -283,21 +296,36 @@ class HierFedCEA(Strategy):
             if fid is not None and family is not None:
                 self.nodes[reply.metadata.src_node_id] = (fid, family)
 
+    def _movers(self, kind: str) -> set[str]:
+        """Facilities to hand off (smoothed rule): those the last refinement moved."""
+        if kind != MessageType.TRAIN or self.params.refinement != "smoothed":
+            return set()
+        return {m.facility for m in self._report.moves} if self._report is not None else set()
+
     def _messages(self, node_ids: list[int], cfg: dict[str, Any], kind: str) -> list[Message]:
-        """One message per node; members of a cluster share one content (as FedAvg's do)."""
+        """One message per node; members of a cluster share one content (as FedAvg's do).
+
+        Under the smoothed refinement rule a facility moved by the last refinement gets
+        ``cluster-moved = 1`` in its config (it re-fits its local tier: the handoff).
+        """
         state = self._require_state()
-        config = ConfigRecord(cfg)
+        movers = self._movers(kind)
+        configs = {False: ConfigRecord(cfg), True: ConfigRecord({**cfg, "cluster-moved": 1})}
         contents: dict[object, RecordDict] = {}
         messages = []
         for node_id in node_ids:
             fid, family = self.nodes.get(node_id, (None, None))
-            key: tuple[str, str | None] = ("new", family)
+            moved = fid in movers
+            key: tuple[str, str | None, bool] = ("new", family, moved)
             if fid is not None and fid in state.registry:
-                key = ("known", state.registry[fid].cluster)
+                key = ("known", state.registry[fid].cluster, moved)
             if key not in contents:
                 arrays = arrays_for(state, fid, family, params=self.params)
                 contents[key] = RecordDict(
-                    {self.arrayrecord_key: arrays_to_record(arrays), self.configrecord_key: config}
+                    {
+                        self.arrayrecord_key: arrays_to_record(arrays),
+                        self.configrecord_key: configs[moved],
+                    }
                 )
             messages.append(Message(content=contents[key], message_type=kind, dst_node_id=node_id))
         return messages
@@ -328,8 +356,12 @@ class HierFedCEA(Strategy):
             "rejected": len(report.rejected),
             "clusters": sum(1 for s in report.cluster_sizes.values() if s > 0),
             "moves": len(report.moves),
+            "flip-backs": len(report.flip_backs),
             "global-kept": int(report.global_kept),
         }
+        totals = self.last_report()
+        out["moves-total"] = int(totals.get("moves_total", 0))
+        out["flip-backs-total"] = int(totals.get("flip_backs_total", 0))
         if scores:
             out["trust-mean"] = float(np.mean(scores))
             out["trust-min"] = float(np.min(scores))
