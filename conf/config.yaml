@@ -6,6 +6,7 @@ defaults:
   - fleet: full
   - training: paper
   - privacy: paper
+  - protocol: paper
   - _self_
 
 num_server_rounds: 100

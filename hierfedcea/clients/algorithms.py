@@ -15,12 +15,14 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import lru_cache
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from flwr.app import ArrayRecord, Context, Message, MetricRecord, RecordDict
 from numpy.typing import NDArray
 
+from hierfedcea.clients import onpolicy
 from hierfedcea.clients.facility import (
     FacilityData,
     evaluate_model,
@@ -35,8 +37,10 @@ from hierfedcea.clients.protocol import (
     shared_record,
 )
 from hierfedcea.clients.state import FacilityState, load_state, save_state
+from hierfedcea.clients.store import FacilityStore, store_base
 from hierfedcea.config import RunConfig
 from hierfedcea.core.attacks import corrupt_parameters
+from hierfedcea.errors import ConfigError
 from hierfedcea.methods import method_spec, tier_map_for
 from hierfedcea.model import PIDMLP, state_arrays
 from hierfedcea.privacy.calibration import PrivacyPlan, plan_privacy
@@ -85,6 +89,16 @@ class Call:
     job: int
     index: int
     server_round: int
+    data: FacilityData | None = None
+
+    @property
+    def store(self) -> FacilityStore:
+        """The facility's own store for this job (``job-name`` from the message, or ``job<i>``)."""
+        config = self.msg.content.config_records.get("config")
+        name = str(config.get("job-name", "")) if config is not None else ""
+        base = store_base(self.context.node_config, self.cfg.output_dir, self.context.run_id)
+        fid = facility_of(self.cfg, self.index).facility_id
+        return FacilityStore(Path(base), fid, name or f"job{self.job}")
 
     @property
     def tier_map(self) -> TierMap:
@@ -107,7 +121,16 @@ def data_days(call: Call) -> float | None:
 
 
 def local_data(call: Call) -> FacilityData:
-    """The facility's local dataset for this round."""
+    """The facility's local dataset for this round.
+
+    Logged data: its history window.  On-policy data (``testbed.data``): the window this
+    round's collection made (:meth:`TieredClient.round_data`), else the stored one.
+    """
+    if call.data is not None:
+        return call.data
+    if call.cfg.testbed.data == "on-policy":
+        window = onpolicy.load_window(call.store, call.cfg, call.index, data_days(call))
+        return onpolicy.window_data(window, call.cfg.testbed.features)
     return facility_data(call.cfg, call.index, data_days(call))
 
 
@@ -116,7 +139,11 @@ def planning_examples(call: Call) -> int:
 
     Its sampling rate q = B / n only falls as its data grows, so noise calibrated at the
     first round's q is conservative for every later round (the ledger records the real q).
+    On-policy data: the logged days the window starts from (each later window holds
+    ``window-days`` days of about the same number of samples; the ledger records each q).
     """
+    if call.cfg.testbed.data == "on-policy":
+        return len(onpolicy.seed_window(call.cfg, call.index, data_days(call)))
     cs = call.cfg.coldstart
     if call.index == cs.facility:
         return facility_data(
@@ -226,15 +253,62 @@ class TieredClient:
         )
         return result, {}
 
+    def round_data(self, call: Call, fs: FacilityState, deployed: Arrays | None) -> FacilityData:
+        """The round's training data; on-policy data first operate ``deployed`` for a day."""
+        if call.cfg.testbed.data == "on-policy":
+            if deployed is None:
+                raise ConfigError("on-policy data need the deployed model")
+            window = onpolicy.collect(
+                call.store,
+                call.cfg,
+                call.index,
+                call.server_round,
+                deployed,
+                fresh=fs.rounds == 0,
+                history_days=data_days(call),
+            )
+            call.data = onpolicy.window_data(window, call.cfg.testbed.features)
+        return local_data(call)
+
+    def handoff(self, call: Call, fs: FacilityState, received: Arrays) -> None:
+        """Re-fit the local tier to a new cluster's model (``cluster-moved``, smoothed rule).
+
+        ``aggregation.handoff-steps`` local steps from the received shared tiers, through the
+        same (DP) trainer and ledger as a round; only the local tier is kept.
+        """
+        steps = call.cfg.strategy.handoff_steps
+        config = call.msg.content.config_records.get("config")
+        if steps == 0 or config is None or int(config.get("cluster-moved", 0)) != 1:  # type: ignore[arg-type]
+            return
+        data = local_data(call)
+        trainer = self.trainer(call)
+        trainer.load(self._full(call, fs, received))
+        result = trainer.train(
+            data.X_train,
+            data.Y_train,
+            steps=steps,
+            prox_ref=received or None,
+            generator=train_generator(call.cfg, call.index, call.server_round, stream=3),
+            ledger=fs.ledger,
+            server_round=call.server_round,
+        )
+        new = state_arrays(trainer.model)
+        fs.local = {n: new[n] for n in call.tier_map.names(Tier.LOCAL)}
+        fs.local_steps += result.steps
+        fs.ledger = result.ledger
+
     def train(self, call: Call) -> RecordDict:
         """Handle a TRAIN message."""
         t0 = time.perf_counter()
         fs = load_state(call.context, call.job)
         received = received_parameters(call.msg.content.array_records["arrays"])
-        data = local_data(call)
-        metrics: dict[str, float] = {}
-        if call.cfg.eval.round_hours > 0:
+        self.handoff(call, fs, received)
+        deployed: Arrays | None = None
+        if call.cfg.testbed.data == "on-policy" or call.cfg.eval.round_hours > 0:
             deployed = self.deployed(call, fs, received)
+        data = self.round_data(call, fs, deployed)
+        metrics: dict[str, float] = {}
+        if deployed is not None and call.cfg.eval.round_hours > 0:
             evals = evaluate_model(
                 call.cfg,
                 call.index,

@@ -20,7 +20,15 @@ from numpy.typing import NDArray
 from hierfedcea.config import RunConfig
 from hierfedcea.errors import ConfigError
 from hierfedcea.model import PIDMLP, paper_view
-from hierfedcea.sim import Facility, MLPPolicy, Policy, evaluate, make_dataset, make_fleet
+from hierfedcea.sim import (
+    Dataset,
+    Facility,
+    MLPPolicy,
+    Policy,
+    evaluate,
+    make_dataset,
+    make_fleet,
+)
 from hierfedcea.sim.features import scale_features, scale_gains
 
 __all__ = [
@@ -30,11 +38,13 @@ __all__ = [
     "evaluate_policy",
     "facility_data",
     "facility_of",
+    "logged_dataset",
+    "scaled_data",
     "train_generator",
 ]
 
 #: Purposes of derived seeds (distinct streams from one job seed).
-_DATA, _EVAL, _TRAIN, _FINAL = 1, 2, 3, 4
+_DATA, _EVAL, _TRAIN, _FINAL, _ONPOLICY = 1, 2, 3, 4, 5
 
 
 def derived_seed(seed: int, index: int, purpose: int, *extra: int) -> int:
@@ -89,36 +99,81 @@ def _tensor(a: NDArray[np.floating]) -> torch.Tensor:
 
 
 @lru_cache(maxsize=256)
+def _logged(
+    num_facilities: int,
+    heterogeneity: str,
+    seed: int,
+    index: int,
+    days: float,
+    labels: str,
+    features: str,
+) -> Dataset:
+    fleet = _fleet(num_facilities, heterogeneity, seed)
+    return make_dataset(
+        fleet[index],
+        days=days,
+        seed=derived_seed(seed, index, _DATA),
+        labels=labels,
+        features=features,
+    )
+
+
+def _data_key(
+    cfg: RunConfig, index: int, days: float | None
+) -> tuple[int, str, int, int, float, str, str]:
+    """What a facility's logged data depend on (validates the index)."""
+    facility_of(cfg, index)
+    return (
+        cfg.fleet.num_facilities,
+        cfg.fleet.heterogeneity,
+        cfg.seed,
+        index,
+        float(cfg.fleet.data_days if days is None else days),
+        cfg.testbed.labels,
+        cfg.testbed.features,
+    )
+
+
+def logged_dataset(cfg: RunConfig, index: int, days: float | None = None) -> Dataset:
+    """The facility's history logged under its commissioning controller (physical units).
+
+    ``days`` from day 0 (default the config's ``fleet.data-days``), labelled and featured
+    as the job's testbed says (``testbed.labels``, ``testbed.features``).
+    """
+    return _logged(*_data_key(cfg, index, days))
+
+
+def scaled_data(train: Dataset, val: Dataset | None, features: str) -> FacilityData:
+    """Scaled tensors of a training (and validation) dataset of feature mode ``features``."""
+    empty = np.zeros((0, 7)), np.zeros((0, 3))
+    xv, yv = (val.X, val.Y) if val is not None else empty
+    return FacilityData(
+        _tensor(scale_features(train.X, features)),
+        _tensor(scale_gains(train.Y)),
+        _tensor(scale_features(xv, features)),
+        _tensor(scale_gains(yv)),
+    )
+
+
+@lru_cache(maxsize=256)
 def _data(
     num_facilities: int,
     heterogeneity: str,
     seed: int,
     index: int,
     days: float,
+    labels: str,
+    features: str,
     val_fraction: float,
 ) -> FacilityData:
-    fleet = _fleet(num_facilities, heterogeneity, seed)
-    dataset = make_dataset(fleet[index], days=days, seed=derived_seed(seed, index, _DATA))
-    train, val = dataset.split(val_fraction)
-    return FacilityData(
-        _tensor(scale_features(train.X)),
-        _tensor(scale_gains(train.Y)),
-        _tensor(scale_features(val.X)),
-        _tensor(scale_gains(val.Y)),
-    )
+    logged = _logged(num_facilities, heterogeneity, seed, index, days, labels, features)
+    train, val = logged.split(val_fraction)
+    return scaled_data(train, val, features)
 
 
 def facility_data(cfg: RunConfig, index: int, days: float | None = None) -> FacilityData:
-    """The facility's local dataset (``days`` of history; default the config's window)."""
-    facility_of(cfg, index)  # validates the index
-    return _data(
-        cfg.fleet.num_facilities,
-        cfg.fleet.heterogeneity,
-        cfg.seed,
-        index,
-        float(cfg.fleet.data_days if days is None else days),
-        float(cfg.fleet.val_fraction),
-    )
+    """The facility's logged dataset, split in time (``days`` of history; default the window)."""
+    return _data(*_data_key(cfg, index, days), float(cfg.fleet.val_fraction))
 
 
 def evaluate_model(
@@ -146,7 +201,7 @@ def evaluate_model(
     """
     if days <= 0:
         return {}
-    policy = MLPPolicy(**paper_view(model))
+    policy = MLPPolicy.from_paper_view(paper_view(model), cfg.testbed.features)
     return evaluate_policy(cfg, index, policy, days=days, start_day=start_day, final=final)
 
 

@@ -139,6 +139,14 @@ class StrategyConfig:
         Fraction trimmed at each end by ``fedtrimmedavg``.
     krum_byzantine : int
         Number of Byzantine facilities Krum tolerates.
+    refinement : str
+        ``paper`` (Algorithm 1: one round's tier-2 updates) or ``smoothed`` (ours, not the
+        paper's: similarities averaged since the last refinement, hysteresis, handoff).
+    hysteresis : float
+        ``smoothed``: a mover needs a gain above ``tau + hysteresis`` to move again.
+    handoff_steps : int
+        ``smoothed``: local-tier steps a mover takes to re-fit its local tier to the new
+        cluster model before its first round there (0: none).
     """
 
     name: str = "hierfedcea"
@@ -152,6 +160,9 @@ class StrategyConfig:
     tier_map: str = "paper"
     trim_beta: float = 0.2
     krum_byzantine: int = 3
+    refinement: str = "paper"
+    hysteresis: float = 0.1
+    handoff_steps: int = 20
 
     def hierfedcea_params(self, proximal_mu: float) -> HierFedCEAParams:
         """The core's parameters of a HierFedCEA round (validated there)."""
@@ -164,6 +175,8 @@ class StrategyConfig:
             trust=self.trust,
             refine=self.refine,
             proximal_mu=proximal_mu,
+            refinement=self.refinement,
+            hysteresis=self.hysteresis,
         )
 
     def __post_init__(self) -> None:
@@ -179,6 +192,10 @@ class StrategyConfig:
         )
         require(
             self.krum_byzantine >= 0, f"krum_byzantine must be >= 0. Found {self.krum_byzantine!r}"
+        )
+        require(
+            isinstance(self.handoff_steps, int) and self.handoff_steps >= 0,
+            f"handoff_steps must be an int >= 0. Found {self.handoff_steps!r}",
         )
 
 

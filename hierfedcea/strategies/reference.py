@@ -76,10 +76,15 @@ class PhysicsReference:
         cls, cfg: RunConfig, tier_map: TierMap, num_samples: int = 512
     ) -> PhysicsReference:
         """The reference of a run: the simulator's reference set, the run's local settings."""
-        X, Y = reference_dataset(num_samples=num_samples, seed=cfg.seed)
+        X, Y = reference_dataset(
+            num_samples=num_samples,
+            seed=cfg.seed,
+            labels=cfg.testbed.labels,
+            features=cfg.testbed.features,
+        )
         return cls(
             tier_map,
-            scale_features(X),
+            scale_features(X, cfg.testbed.features),
             scale_gains(Y),
             steps=cfg.training.local_steps,
             batch_size=cfg.training.batch_size,
