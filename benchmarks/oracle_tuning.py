@@ -89,7 +89,11 @@ def main() -> None:
     parser.add_argument("--facilities", type=int, default=30)
     parser.add_argument("--days", type=float, default=2.0, help="days per held-out window")
     parser.add_argument("--constant", action="store_true", help="also fit best constant gains")
+    parser.add_argument("--winter", type=int, default=SEASONS["winter"], help="held-out day")
+    parser.add_argument("--summer", type=int, default=SEASONS["summer"], help="held-out day")
+    parser.add_argument("--test-seed", type=int, default=TEST_SEED)
     args = parser.parse_args()
+    seasons = {"winter": args.winter, "summer": args.summer}
     fleet = make_fleet(30, "full", seed=0)[: args.facilities]
     t0 = time.perf_counter()
     tuned = [tuned_gains(f) for f in fleet]
@@ -102,7 +106,7 @@ def main() -> None:
         }
         names.append("constant")
     rmse = {}
-    for season, day in SEASONS.items():
+    for season, day in seasons.items():
         facs, pols = [], []
         for f, g in zip(fleet, tuned, strict=True):
             p = _policies(f, g.multipliers)
@@ -110,7 +114,7 @@ def main() -> None:
                 p["constant"] = extra[f.facility_id]
             facs += [f] * len(names)
             pols += [p[n] for n in names]
-        recs = evaluate(facs, pols, days=args.days, seed=TEST_SEED, start_day=day)
+        recs = evaluate(facs, pols, days=args.days, seed=args.test_seed, start_day=day)
         rmse[season] = np.array([r.rmse_vpd_kpa for r in recs]).reshape(len(fleet), len(names))
     pooled = np.sqrt(np.mean([rmse[s] ** 2 for s in SEASONS], axis=0))
     col = {n: i for i, n in enumerate(names)}

@@ -351,13 +351,15 @@ def consistent_integrator(
     oracle: OraclePolicy | ScaledPolicy,
     x: ArrayLike,
     integral_action: ArrayLike,
-    iterations: int = 48,
+    iterations: int = 20,
 ) -> FloatArray:
     """The integrator ``I`` (kPa s) the oracle would hold while carrying ``integral_action``.
 
     Solves ``I Ki(x with feature 6 = I) = a`` (``a`` the integral action ``Ki I``,
-    dimensionless) by bisection on ``I`` between 0 and a bracket grown from ``a / Ki``;
-    ``I Ki(I)`` is continuous with the sign of ``I``, so a root lies in the bracket.
+    dimensionless).  ``Ki`` depends on ``I`` only through the blend of the two actuators,
+    which saturates within a few tens of kPa s, so a few fixed-point steps from the
+    saturated side settle most points; the others are bisected between 0 and a bracket grown
+    from ``a / Ki`` (``I Ki(I)`` is continuous with the sign of ``I``: a root lies in it).
 
     Parameters
     ----------
@@ -367,7 +369,8 @@ def consistent_integrator(
     integral_action : array_like, shape (n,)
         ``Ki I`` of the loop at those points.
     iterations : int
-        Bisection steps (the bracket shrinks by 2 each).
+        Bisection steps for the points the fixed point does not settle (each halves the
+        bracket: 20 leave ~1e-6 of it, far below what the blend resolves).
     """
     base, scale = _base_and_scale(oracle)
     pts = check_features(x).copy()
@@ -375,24 +378,31 @@ def consistent_integrator(
     if a.shape != (pts.shape[0],) or not np.all(np.isfinite(a)):
         raise ConfigError(f"integral_action must be {pts.shape[0]} finite values")
 
-    def excess(integ: FloatArray) -> FloatArray:
-        pts[:, 6] = integ
-        return np.asarray(integ * base(pts)[:, 1] * scale[1] - a)
+    def ki(rows: NDArray[np.intp], integ: FloatArray) -> FloatArray:
+        sub = pts[rows].copy()
+        sub[:, 6] = integ
+        return np.asarray(np.maximum(base(sub)[:, 1] * scale[1], 1e-12), dtype=np.float64)
 
-    sign = np.sign(a)
-    pts[:, 6] = sign * 1e3
-    hi = a / np.maximum(base(pts)[:, 1] * scale[1], 1e-12)  # the saturated side's guess
-    lo = np.zeros_like(a)
-    for _ in range(30):  # grow the bracket until it holds the root
-        short = sign * excess(hi) < 0
-        if not short.any():
-            break
-        hi = np.where(short, 2.0 * hi, hi)
-    for _ in range(iterations):
-        mid = 0.5 * (lo + hi)
-        below = sign * excess(mid) < 0
-        lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
-    return np.asarray(0.5 * (lo + hi))
+    every = np.arange(a.size)
+    integ = a / ki(every, np.sign(a) * 1e3)  # the saturated side's guess
+    for _ in range(3):
+        integ = a / ki(every, integ)
+    tol = 1e-9 * np.maximum(np.abs(a), 1e-12)
+    todo = np.flatnonzero(np.abs(integ * ki(every, integ) - a) > tol)
+    if todo.size:
+        aa, sign = a[todo], np.sign(a[todo])
+        lo, hi = np.zeros(todo.size), integ[todo]
+        for _ in range(30):  # grow the bracket until it holds the root
+            short = sign * (hi * ki(todo, hi) - aa) < 0
+            if not short.any():
+                break
+            hi = np.where(short, 2.0 * hi, hi)
+        for _ in range(iterations):
+            mid = 0.5 * (lo + hi)
+            below = sign * (mid * ki(todo, mid) - aa) < 0
+            lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
+        integ[todo] = 0.5 * (lo + hi)
+    return np.asarray(integ)
 
 
 def oracle_labels(

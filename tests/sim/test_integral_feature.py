@@ -52,7 +52,7 @@ def test_in_the_kernel_the_model_sees_the_integral_action_it_was_given() -> None
     kw = {"days": 0.05, "seed": 2, "start_day": 40, "gain_update_s": 10.0, "trace_every_s": 10.0}
     res = simulate([fac], [policy], **kw)
     ref = simulate([fac], [policy], backend="numpy", **kw)
-    np.testing.assert_allclose(res.final_state, ref.final_state, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(res.state, ref.state, rtol=1e-9, atol=1e-9)
     d = res.traces.data[:, :-1]  # the gains of sample k+1 come from the features of sample k
     nxt = res.traces.data[:, 1:]
     x = d[..., L.T_X0 : L.T_X6 + 1].reshape(-1, 7).copy()

@@ -106,7 +106,9 @@ def test_consistent_integrator_recovers_the_oracles_own_integrator() -> None:
     oracle = ScaledPolicy(oracle_policy(fac), (0.8, 3.7, 1.6))
     x = np.array([[26.0, 55.0, 25.5, 1100.0, 900.0, 0.02, v] for v in (80.0, 3.0, 0.0, -30.0)])
     load = oracle(x)[:, 1] * x[:, 6]
-    np.testing.assert_allclose(consistent_integrator(oracle, x, load), x[:, 6], atol=1e-6)
+    np.testing.assert_allclose(
+        consistent_integrator(oracle, x, load), x[:, 6], rtol=1e-5, atol=1e-9
+    )
 
 
 def test_under_its_own_control_the_oracles_labels_are_the_gains_it_applies() -> None:
