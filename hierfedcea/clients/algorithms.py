@@ -303,12 +303,14 @@ class TieredClient:
         fs = load_state(call.context, call.job)
         received = received_parameters(call.msg.content.array_records["arrays"])
         self.handoff(call, fs, received)
-        deployed: Arrays | None = None
-        if call.cfg.testbed.data == "on-policy" or call.cfg.eval.round_hours > 0:
-            deployed = self.deployed(call, fs, received)
-        data = self.round_data(call, fs, deployed)
+        # on-policy days run the received tiers with the facility's own (DP-trained) local
+        # tier: a deployment step that is no DP release (Per-FedAvg's plain adaptation step)
+        # would make the logged states depend on the data beyond what the ledger counts
+        operated = self._full(call, fs, received) if call.cfg.testbed.data == "on-policy" else None
+        data = self.round_data(call, fs, operated)
         metrics: dict[str, float] = {}
-        if deployed is not None and call.cfg.eval.round_hours > 0:
+        if call.cfg.eval.round_hours > 0:
+            deployed = self.deployed(call, fs, received)
             evals = evaluate_model(
                 call.cfg,
                 call.index,

@@ -14,6 +14,15 @@ Gordon & Bagnell, AISTATS 2011), every round ``t`` the facility
    the last ``W`` days of the logged history; after ``W`` rounds only states the facility's
    own deployed models visited.
 
+Privacy (``docs/protocol.md``): the neighbouring relation is record-level (one logged state
+with its label).  A round's states depend on the data only through the model operated that
+day, which is the released tiers plus the local tier, itself DP-trained (or frozen) under
+record-level DP; so, given the earlier releases, neighbouring streams log the same states,
+and each round's DP-SGD at its real rate ``q_t = B / n_t`` (the ledger records it) is all
+there is to count.  A record stays in the window for ``W`` rounds; the ledger composes all
+rounds, an upper bound.  (Per-FedAvg's deployment adapts the received model by one plain
+gradient step, which is no DP release: its on-policy days run the received model.)
+
 The window lives in the facility's own store (:class:`~hierfedcea.clients.store.FacilityStore`
 entry ``onpolicy``: features in physical units of the job's feature mode, labels, day), not
 in ``context.state``; a facility's first round of a job starts a fresh window.  Collecting a

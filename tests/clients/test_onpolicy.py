@@ -74,6 +74,7 @@ def test_the_window_holds_the_days_the_deployed_models_ran_relabelled(tmp_path) 
     assert onpolicy.collect(store, cfg, 1, 1, a, fresh=True).days == (1, 2)
 
 
+@pytest.mark.slow
 def test_credible_rounds_train_on_the_window_and_the_ledger_counts_each_rounds_rate(tmp_path):
     cfg = with_overrides(
         RunConfig(), {**SMALL, "num-server-rounds": 3, "output-dir": str(tmp_path)}
