@@ -9,7 +9,8 @@ defaults:
   - protocol: paper
   - _self_
 
-num_server_rounds: 100
+# num_server_rounds, training.lr and training.local_steps come from the protocol group
+# (paper: 100, 0.01, 5); set them here or on the command line to override.
 seed: 0
 output_dir: ""
 

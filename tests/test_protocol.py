@@ -20,6 +20,7 @@ def _governed(cfg: RunConfig) -> dict[str, object]:
     resolved = from_run_config(flat)
     assert resolved == cfg
     return {
+        "num-server-rounds": cfg.num_server_rounds,
         "testbed.labels": cfg.testbed.labels,
         "testbed.data": cfg.testbed.data,
         "testbed.features": cfg.testbed.features,
@@ -40,7 +41,7 @@ def test_the_protocol_key_selects_every_part(name: str) -> None:
 def test_the_default_is_the_paper_protocol_with_the_papers_values() -> None:
     cfg = RunConfig()
     assert cfg.protocol == "paper"
-    assert (cfg.training.lr, cfg.training.local_steps) == (0.01, 5)
+    assert (cfg.training.lr, cfg.training.local_steps, cfg.num_server_rounds) == (0.01, 5, 100)
     assert (cfg.testbed.labels, cfg.testbed.data, cfg.testbed.features) == (
         "simc",
         "logged",

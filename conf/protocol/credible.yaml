@@ -9,8 +9,9 @@ testbed:
   labels: tuned
   data: on-policy
   features: integral-action
+num_server_rounds: 60
 training:
-  lr: 0.05
-  local_steps: 20
+  lr: 0.2
+  local_steps: 5
 strategy:
   refinement: smoothed

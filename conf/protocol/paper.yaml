@@ -8,6 +8,7 @@ testbed:
   labels: simc
   data: logged
   features: paper
+num_server_rounds: 100
 training:
   lr: 0.01
   local_steps: 5

@@ -2,7 +2,8 @@
 
 A *protocol* is a named set of values for a few run-config keys (:data:`PRESETS`): how the
 labels are made, which data a facility trains on, which features the model sees, the
-training budget and HierFedCEA's refinement rule (``docs/protocol.md`` compares them).
+training budget (lr, E, T; the credible one chosen by ``benchmarks/budget_sweep.py``) and
+HierFedCEA's refinement rule (``docs/protocol.md`` compares them).
 The top-level run-config key ``protocol`` selects one; every part stays its own key, so a
 part can be switched on alone (``testbed.labels="tuned"`` under ``protocol="paper"``) or
 one value of a protocol overridden (``training.lr=0.1`` under ``protocol="credible"``).
@@ -45,6 +46,7 @@ Scalar = bool | int | float | str
 #: The value of every governed flat key under each protocol.
 PRESETS: Mapping[str, Mapping[str, Scalar]] = {
     "paper": {
+        "num-server-rounds": 100,
         "testbed.labels": "simc",
         "testbed.data": "logged",
         "testbed.features": "paper",
@@ -53,11 +55,12 @@ PRESETS: Mapping[str, Mapping[str, Scalar]] = {
         "aggregation.refinement": "paper",
     },
     "credible": {
+        "num-server-rounds": 60,
         "testbed.labels": "tuned",
         "testbed.data": "on-policy",
         "testbed.features": "integral-action",
-        "training.lr": 0.05,
-        "training.local-steps": 20,
+        "training.lr": 0.2,
+        "training.local-steps": 5,
         "aggregation.refinement": "smoothed",
     },
 }
