@@ -15,15 +15,19 @@ import torch
 from flwr.app import Context, Message, RecordDict
 from flwr.clientapp import ClientApp
 
-from hierfedcea.clients.algorithms import Call, TieredClient
+from hierfedcea.bundle import is_bundle
+from hierfedcea.clients.algorithms import Call, TieredClient, prepare_plan
 from hierfedcea.clients.baselines import PerFedAvgClient, ScaffoldClient
-from hierfedcea.clients.facility import facility_of
+from hierfedcea.clients.bundled import evaluate_bundle, train_bundle
+from hierfedcea.clients.facility import evaluate_policy, facility_data, facility_of
 from hierfedcea.clients.protocol import FACILITY_RECORD, facility_record
 from hierfedcea.config import RunConfig, from_run_config
 from hierfedcea.errors import ConfigError
+from hierfedcea.logs import configure_app_logging
 from hierfedcea.methods import method_spec
+from hierfedcea.sim import default_policy
 
-__all__ = ["CLIENT_ALGORITHMS", "app", "facility_index", "job_config"]
+__all__ = ["CLIENT_ALGORITHMS", "app", "facility_index", "job_config", "prepare_facility"]
 
 app = ClientApp()
 
@@ -58,7 +62,26 @@ def facility_index(context: Context) -> int:
     )
 
 
+def prepare_facility(
+    run_config: dict[str, bool | int | float | str], index: int, num_jobs: int
+) -> None:
+    """Build facility ``index``'s data and privacy plan for every job; warm the simulator.
+
+    Data go to the machine's disk cache; the plan (noise calibration) and the loaded kernel
+    are memoised in this worker process.
+    """
+    for job in range(num_jobs):
+        job_cfg = job_config(run_config, job)
+        facility_data(job_cfg, index)
+        prepare_plan(job_cfg, index)
+    cfg = job_config(run_config, 0)
+    evaluate_policy(
+        cfg, index, default_policy(facility_of(cfg, index)), days=0.01, start_day=0, final=False
+    )
+
+
 def _call(msg: Message, context: Context) -> tuple[Call, TieredClient]:
+    configure_app_logging()  # in every worker process (Ray unpickles this app, not client_app)
     if torch.get_num_threads() != 1:
         torch.set_num_threads(1)  # one Ray worker per core; a 36-parameter model needs no more
     config = msg.content.config_records.get("config")
@@ -72,6 +95,8 @@ def _call(msg: Message, context: Context) -> tuple[Call, TieredClient]:
 @app.train()
 def train(msg: Message, context: Context) -> Message:
     """Evaluate the received model, train locally, reply with the shared tiers."""
+    if is_bundle(msg.content):  # every job's message of the round (engine.bundle)
+        return Message(train_bundle(msg, context, _call), reply_to=msg)
     call, algorithm = _call(msg, context)
     return Message(algorithm.train(call), reply_to=msg)
 
@@ -79,14 +104,24 @@ def train(msg: Message, context: Context) -> Message:
 @app.evaluate()
 def evaluate(msg: Message, context: Context) -> Message:
     """Closed-loop evaluation of the deployed model over the final horizon."""
+    if is_bundle(msg.content):
+        return Message(evaluate_bundle(msg, context, _call), reply_to=msg)
     call, algorithm = _call(msg, context)
     return Message(algorithm.evaluate(call), reply_to=msg)
 
 
 @app.query()
 def query(msg: Message, context: Context) -> Message:
-    """Say who this facility is (facility id and crop family)."""
+    """Say who this facility is (facility id and crop family); prepare if asked.
+
+    With ``prepare-jobs`` = n in the message config (the run's preparation phase,
+    :func:`hierfedcea.prepare.prepare_facilities`), first build the facility's data for
+    every job and load the compiled simulator, so that round 1 does not pay for them.
+    """
     call, _ = _call(msg, context)
+    config = msg.content.config_records.get("config")
+    if config is not None and "prepare-jobs" in config:
+        prepare_facility(dict(context.run_config), call.index, int(config["prepare-jobs"]))  # type: ignore[arg-type]
     facility = facility_of(call.cfg, call.index)
     content = RecordDict(
         {FACILITY_RECORD: facility_record(facility.facility_id, facility.crop_family)}

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from hierfedcea.clients.datacache import cached_arrays
 from hierfedcea.config import RunConfig
 from hierfedcea.errors import ConfigError
 from hierfedcea.model import PIDMLP, paper_view
@@ -155,7 +156,7 @@ def scaled_data(train: Dataset, val: Dataset | None, features: str) -> FacilityD
     )
 
 
-@lru_cache(maxsize=256)
+@lru_cache(maxsize=2048)  # a sweep of 35 seeds x 30 facilities: ~0.4 MB each
 def _data(
     num_facilities: int,
     heterogeneity: str,
@@ -166,9 +167,22 @@ def _data(
     features: str,
     val_fraction: float,
 ) -> FacilityData:
-    logged = _logged(num_facilities, heterogeneity, seed, index, days, labels, features)
-    train, val = logged.split(val_fraction)
-    return scaled_data(train, val, features)
+    def build() -> dict[str, NDArray[np.floating]]:
+        logged = _logged(num_facilities, heterogeneity, seed, index, days, labels, features)
+        train, val = logged.split(val_fraction)
+        return {
+            "X_train": scale_features(train.X, features),
+            "Y_train": scale_gains(train.Y),
+            "X_val": scale_features(val.X, features),
+            "Y_val": scale_gains(val.Y),
+        }
+
+    key = {"fleet": [num_facilities, heterogeneity, seed], "index": index, "days": days,
+           "labels": labels, "features": features}  # fmt: skip
+    a = cached_arrays({**key, "val_fraction": val_fraction}, build)  # shared by all workers
+    return FacilityData(
+        _tensor(a["X_train"]), _tensor(a["Y_train"]), _tensor(a["X_val"]), _tensor(a["Y_val"])
+    )
 
 
 def facility_data(cfg: RunConfig, index: int, days: float | None = None) -> FacilityData:

@@ -8,9 +8,12 @@ Examples::
     hierfedcea-experiments experiment=byzantine profile=full \\
         'experiments.byzantine.seeds=[0,1]'                    # any key of the configs
     hierfedcea-experiments experiment=all profile=full run=false   # re-summarise only
+    hierfedcea-experiments experiment=all profile=full run=false summarize=false  # budget only
 
 Composes ``conf/experiments.yaml`` with ``conf/experiment/<experiment>.yaml``, plans the
-jobs of the chosen profile (shared jobs once), runs the unfinished ones
+jobs of the chosen profile (shared jobs once), prints their budget
+(:mod:`hierfedcea.experiments.budget`: jobs x facilities x rounds, evaluation days), runs the
+unfinished ones
 (:func:`hierfedcea.experiments.runner.execute`: few ``flwr run`` s plus the pooled
 baselines), writes ``summary/`` (JSON + CSV) and ``report/`` (``results.md`` + PNGs) under
 ``output_dir``, and prints a JSON line last.  ``hierfedcea-report`` writes the committed
@@ -28,8 +31,15 @@ from pathlib import Path
 from typing import Any
 
 from hierfedcea.errors import ConfigError
+from hierfedcea.experiments.budget import format_budget, plan_budget
 from hierfedcea.experiments.runner import RunnerOptions, execute
-from hierfedcea.experiments.spec import ExperimentSpec, Plan, plan_jobs, spec_from_mapping
+from hierfedcea.experiments.spec import (
+    ExperimentSpec,
+    Plan,
+    deep_merge,
+    plan_jobs,
+    spec_from_mapping,
+)
 
 __all__ = ["ExperimentsConfig", "load_plan", "main"]
 
@@ -83,7 +93,7 @@ def load_plan(raw: Mapping[str, Any]) -> tuple[ExperimentsConfig, list[Experimen
     """
     known = {f for f in ExperimentsConfig.__dataclass_fields__}
     settings = ExperimentsConfig(**{k: v for k, v in raw.items() if k in known})
-    unknown = sorted(set(raw) - known - {"profiles", "experiments"})
+    unknown = sorted(set(raw) - known - {"profiles", "experiments", "protocols", "controls"})
     if unknown:
         raise ConfigError(f"unknown keys in conf/experiments.yaml: {unknown}")
     profiles = raw.get("profiles") or {}
@@ -92,8 +102,14 @@ def load_plan(raw: Mapping[str, Any]) -> tuple[ExperimentsConfig, list[Experimen
     experiments = raw.get("experiments") or {}
     if not experiments:
         raise ConfigError("no experiment selected (experiment=<name> or experiment=all)")
+    protocols = raw.get("protocols") or {}
+    if not isinstance(protocols, Mapping):
+        raise ConfigError(f"protocols must be a mapping of name -> overrides. Found {protocols!r}")
+    # the protocols are part of every experiment's definition; the profile's block (and the
+    # experiment's own) may change one or select some
+    common = deep_merge({"protocols": protocols} if protocols else {}, profiles[settings.profile])
     specs = [
-        spec_from_mapping(name, data, settings.profile, profiles[settings.profile])
+        spec_from_mapping(name, data, settings.profile, common)
         for name, data in experiments.items()
     ]
     return settings, specs, plan_jobs(specs)
@@ -104,6 +120,9 @@ def run(raw: Mapping[str, Any]) -> dict[str, Any]:
     settings, specs, plan = load_plan(raw)
     out = Path(settings.output_dir).expanduser().resolve()
     t0 = time.perf_counter()
+    budget = plan_budget(plan)
+    if settings.echo:
+        print(f"budget of profile {settings.profile}:\n{format_budget(budget)}", flush=True)
     if settings.run:
         execute(plan, out, profile=settings.profile, options=settings.runner_options())
     record: dict[str, Any] = {
@@ -111,6 +130,7 @@ def run(raw: Mapping[str, Any]) -> dict[str, Any]:
         "profile": settings.profile,
         "experiments": [s.name for s in specs],
         "jobs": len(plan.jobs),
+        "budget": budget["total"],
     }
     if settings.summarize:
         from hierfedcea.experiments.summarize import summarize

@@ -3,7 +3,10 @@
 Both pool raw operational data on one server, which is exactly what the paper's facility
 operators refuse; they are the references a federated method is measured against, not
 candidates.  Neither adds differential-privacy noise: there is nothing to protect once the
-raw data have left the facility (``privacy.*`` is ignored and recorded as such).
+raw data have left the facility (``privacy.*`` is ignored and recorded as such), except in
+their *clip-only control* (:func:`is_clip_only`: DP-SGD's per-example clipping with zero
+noise), where they clip every example's gradient the same way (one tier, ``C_global``) so
+that the clip-only rows of every method are comparable.
 
 Centralized (paper section VII-B, baseline 2)
     One :class:`~hierfedcea.model.PIDMLP` trained on the union of every facility's training
@@ -30,6 +33,7 @@ Evaluation is the federated methods' final evaluation, :func:`evaluate_model` wi
 
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing as mp
 import time
 from collections.abc import Sequence
@@ -47,17 +51,22 @@ from hierfedcea.config import NON_FEDERATED_METHODS, RunConfig, to_run_config
 from hierfedcea.errors import ConfigError
 from hierfedcea.methods import tier_map_named
 from hierfedcea.model import PIDMLP, state_arrays
+from hierfedcea.privacy.config import PrivacyConfig
+from hierfedcea.privacy.noise import TorchRandom
 from hierfedcea.results import JobRecorder, atomic_write_json, fleet_summary
 from hierfedcea.strategies.registry import initial_model
 from hierfedcea.training import LocalTrainer
+from hierfedcea.training.batched import BatchedJob, train_batched
 
 __all__ = [
     "PooledBudget",
+    "is_clip_only",
     "pooled_budget",
     "pooled_training_set",
     "run_pooled",
     "train_centralized",
     "train_current_tl",
+    "train_current_tl_all",
 ]
 
 Arrays = dict[str, NDArray[np.float32]]
@@ -108,12 +117,27 @@ def pooled_training_set(
     return torch.cat([p.X_train for p in parts]), torch.cat([p.Y_train for p in parts])
 
 
-def _trainer(cfg: RunConfig, model: PIDMLP) -> LocalTrainer:
-    """Plain SGD (no DP, no proximal term) with the run's batch size and learning rate."""
+def is_clip_only(privacy: PrivacyConfig) -> bool:
+    """Whether ``privacy`` is a clip-only control (:attr:`PrivacyConfig.clip_only`)."""
+    return privacy.clip_only
+
+
+def _trainer(cfg: RunConfig, model: PIDMLP, num_examples: int) -> LocalTrainer:
+    """SGD (no noise, no proximal term) with the run's batch size and learning rate.
+
+    Plain SGD, or in a clip-only control every example's gradient clipped to ``C_global``
+    (one tier: the pooled model has one).  No guarantee is claimed there (no noise: epsilon
+    is infinite), so ``delta`` is only lowered below ``1 / n`` of the pooled data to pass the
+    trainer's check.
+    """
+    privacy = None
+    if is_clip_only(cfg.privacy):
+        delta = min(cfg.privacy.delta, 0.5 / max(num_examples, 1))
+        privacy = dataclasses.replace(cfg.privacy, delta=delta, target_epsilon_joint=None)
     return LocalTrainer(
         model,
         tier_map_named("flat"),
-        privacy=None,
+        privacy=privacy,
         batch_size=cfg.training.batch_size,
         lr=cfg.training.lr,
         prox_mu=0.0,
@@ -128,8 +152,12 @@ def train_centralized(cfg: RunConfig) -> tuple[Arrays, float]:
     """Train the one Centralized model; return its parameters and final mean batch loss."""
     model = initial_model(cfg)
     X, Y = pooled_training_set(cfg, range(cfg.fleet.num_facilities))
-    result = _trainer(cfg, model).train(
-        X, Y, steps=pooled_budget(cfg).pretrain_steps, generator=_generator(cfg, 0, _CENTRAL)
+    result = _trainer(cfg, model, int(X.shape[0])).train(
+        X,
+        Y,
+        steps=pooled_budget(cfg).pretrain_steps,
+        generator=_generator(cfg, 0, _CENTRAL),
+        account_spend=False,
     )
     return state_arrays(model), result.mean_loss
 
@@ -148,19 +176,83 @@ def train_current_tl(cfg: RunConfig, index: int) -> tuple[Arrays, dict[str, floa
     budget = pooled_budget(cfg)
     others = [i for i in range(cfg.fleet.num_facilities) if i != index] or [index]
     model = initial_model(cfg)
-    trainer = _trainer(cfg, model)
     X, Y = pooled_training_set(cfg, others)
-    pre = trainer.train(
-        X, Y, steps=budget.pretrain_steps, generator=_generator(cfg, index, _PRETRAIN)
-    )
     own = facility_data(cfg, index)
+    trainer = _trainer(cfg, model, max(int(X.shape[0]), own.num_train))
+    pre = trainer.train(
+        X,
+        Y,
+        steps=budget.pretrain_steps,
+        generator=_generator(cfg, index, _PRETRAIN),
+        account_spend=False,
+    )
     fine = trainer.train(
         own.X_train,
         own.Y_train,
         steps=budget.finetune_steps,
         generator=_generator(cfg, index, _FINETUNE),
+        account_spend=False,
     )
     return state_arrays(model), {"pretrain-loss": pre.mean_loss, "finetune-loss": fine.mean_loss}
+
+
+def train_current_tl_all(cfg: RunConfig) -> list[tuple[Arrays, dict[str, float]]]:
+    """Current-TL's model of every facility, the K models trained as one batch.
+
+    The same as :func:`train_current_tl` for each facility (same budget, data, random draws
+    and SGD; a test checks it), with the K pre-trainings in one
+    :func:`~hierfedcea.training.batched.train_batched` call (facility k's rows of the pooled
+    set left out by row index, not copied) and the K fine-tunings in another.
+
+    Returns
+    -------
+    list of (arrays, info)
+        In facility order, as :func:`train_current_tl` returns them.
+    """
+    k = cfg.fleet.num_facilities
+    budget = pooled_budget(cfg)
+    parts = [facility_data(cfg, i) for i in range(k)]
+    X, Y = pooled_training_set(cfg, range(k))
+    bounds = np.cumsum([0] + [p.num_train for p in parts])
+    everything = torch.arange(int(bounds[-1]))
+
+    def others(i: int) -> torch.Tensor:
+        if k == 1:
+            return everything
+        return torch.cat([everything[: bounds[i]], everything[bounds[i + 1] :]])
+
+    start = state_arrays(initial_model(cfg))
+    # settings only (train_batched keeps the models); delta sized for the largest set
+    trainer = _trainer(cfg, initial_model(cfg), int(bounds[-1]))
+
+    def source(i: int, purpose: int) -> TorchRandom:
+        return TorchRandom(_generator(cfg, i, purpose))
+
+    pre = train_batched(
+        [
+            BatchedJob(
+                trainer, start, X, Y, source(i, _PRETRAIN), budget.pretrain_steps, rows=others(i)
+            )
+            for i in range(k)
+        ]
+    )
+    fine = train_batched(
+        [
+            BatchedJob(
+                trainer,
+                pre[i].params,
+                parts[i].X_train,
+                parts[i].Y_train,
+                source(i, _FINETUNE),
+                budget.finetune_steps,
+            )
+            for i in range(k)
+        ]
+    )
+    return [
+        (f.params, {"pretrain-loss": p.result.mean_loss, "finetune-loss": f.result.mean_loss})
+        for p, f in zip(pre, fine, strict=True)
+    ]
 
 
 # ---------------------------------------------------------------------------- tasks
@@ -169,7 +261,9 @@ def _one_thread() -> None:
         torch.set_num_threads(1)  # a 36-parameter model: threads only add overhead
 
 
-def _evaluate(cfg: RunConfig, index: int, arrays: Arrays) -> dict[str, float]:
+def _evaluate(
+    cfg: RunConfig, index: int, arrays: Arrays, info: dict[str, float] | None = None
+) -> dict[str, float]:
     _one_thread()
     t0 = time.perf_counter()
     metrics = evaluate_model(
@@ -182,6 +276,7 @@ def _evaluate(cfg: RunConfig, index: int, arrays: Arrays) -> dict[str, float]:
     )
     metrics["num-examples"] = float(facility_data(cfg, index).num_train)
     metrics["client-seconds"] = time.perf_counter() - t0
+    metrics.update(info or {})
     return metrics
 
 
@@ -190,12 +285,9 @@ def _centralized_task(cfg: RunConfig) -> tuple[Arrays, float]:
     return train_centralized(cfg)
 
 
-def _current_tl_task(cfg: RunConfig, index: int) -> dict[str, float]:
+def _current_tl_task(cfg: RunConfig) -> list[tuple[Arrays, dict[str, float]]]:
     _one_thread()
-    arrays, info = train_current_tl(cfg, index)
-    metrics = _evaluate(cfg, index, arrays)
-    metrics.update(info)
-    return metrics
+    return train_current_tl_all(cfg)
 
 
 class _Inline:
@@ -236,7 +328,9 @@ def _pooled_info(job: RunConfig) -> dict[str, Any]:
         "finetune_steps": budget.finetune_steps,
         "batch_size": job.training.batch_size,
         "lr": job.training.lr,
-        "privacy": "none: raw data are pooled (privacy.* ignored)",
+        "privacy": "clip-only: every example's gradient clipped to C_global, no noise"
+        if is_clip_only(job.privacy)
+        else "none: raw data are pooled (privacy.* ignored)",
     }
 
 
@@ -277,6 +371,11 @@ def run_pooled(cfg: RunConfig, *, output_dir: Path, workers: int = 1, echo: bool
             for label, job, _ in jobs
             if job.strategy.name == "centralized"
         }
+        transfer = {  # every facility's Current-TL model of a job in one batched task
+            label: pool.submit(_current_tl_task, job)
+            for label, job, _ in jobs
+            if job.strategy.name == "current-tl"
+        }
         tasks: dict[str, dict[str, Future[Any]]] = {}
         extra: dict[str, dict[str, Any]] = {}
         for label, job, _ in jobs:
@@ -288,8 +387,9 @@ def run_pooled(cfg: RunConfig, *, output_dir: Path, workers: int = 1, echo: bool
                     fid: pool.submit(_evaluate, job, i, arrays) for i, fid in enumerate(ids)
                 }
             else:
+                models = transfer[label].result()
                 tasks[label] = {
-                    fid: pool.submit(_current_tl_task, job, i) for i, fid in enumerate(ids)
+                    fid: pool.submit(_evaluate, job, i, *models[i]) for i, fid in enumerate(ids)
                 }
         for index, (label, job, directory) in enumerate(jobs):
             t0 = time.perf_counter()

@@ -213,7 +213,7 @@ def _progress_line(line: str) -> bool:
     """Our RoundPrinter's lines, not Flower's per-strategy INFO lines."""
     text = line.lstrip()
     return (
-        text.startswith(("round ", "done in "))
+        text.startswith(("round ", "preparing ", "final evaluation: "))
         or (line.startswith("    ") and ("RMSE_VPD" in line or line.rstrip().endswith(" ok")))
         or "FAILED" in line
         or "Traceback" in line
@@ -241,6 +241,7 @@ class _Manifest:
                     "title": e.title,
                     "analysis": dict(e.analysis),
                     "seeds": list(e.seeds),
+                    "protocols": {p: dict(o) for p, o in e.protocols},
                     "rows": [r.to_dict() for r in plan.rows_of(e.name)],
                 }
                 for e in plan.experiments
