@@ -26,16 +26,13 @@ rerun: []              # experiments whose jobs run again even if finished, e.g.
 # and under its methods and variants (hierfedcea.experiments.spec). A profile (or an
 # experiment) picks some with `select_protocols: [...]` and may change one in its own
 # `protocols:` block. Jobs that resolve to the same configuration are run once.
-# ONE-PLACE SWITCH (testbed branch): once the run config has the key `protocol`, this block is
-#   paper: {protocol: paper}
-#   credible: {protocol: credible}
+# The protocols are the run config's own key `protocol` (docs/protocol.md): every part of
+# the credible protocol (labels, on-policy data, features, budget, refinement rule) follows
+# from it. An experiment's explicit keys (e.g. its num-server-rounds) still win over the
+# protocol's values of those keys.
 protocols:
-  paper: {}
-  # STAND-IN until `protocol: credible` exists: only a larger training budget (E, lr), one
-  # part of the credible protocol; the report prints these overrides beside the name.
-  credible:
-    training.local-steps: 20
-    training.lr: 0.05
+  paper: {protocol: paper}
+  credible: {protocol: credible}
 
 # Controls the experiment configs reference by interpolation (${controls.<name>}), each
 # defined here once.
@@ -49,13 +46,11 @@ controls:
     privacy.noise-global: 0.0
     privacy.noise-cluster: 0.0
     privacy.noise-local: 0.0
-  # HierFedCEA's refinement variant beside the paper's rule (ablations).
-  # ONE-PLACE SWITCH (testbed branch): the variant's own key, e.g.
-  #   {strategy: hierfedcea, aggregation.refine-rule: <the variant>}
-  # STAND-IN until then: a higher refinement threshold (a margin before a facility moves).
+  # HierFedCEA's refinement variant beside the paper's rule (ablations): ours, not the
+  # paper's (docs/protocol.md): smoothed similarity, hysteresis, handoff for movers.
   refine_variant:
     strategy: hierfedcea
-    aggregation.tau: 0.3
+    aggregation.refinement: smoothed
 
 profiles:
   # CI smoke test: everything end to end on a small fleet, in a few minutes, both protocols.
