@@ -37,8 +37,8 @@ import numpy as np
 import torch
 
 from hierfedcea.client_app import app as client_app
-from hierfedcea.clients.facility import facility_data
-from hierfedcea.clients.state import load_state
+from hierfedcea.clients.durable import durable_state
+from hierfedcea.clients.facility import facility_data, facility_of
 from hierfedcea.config import RunConfig, to_run_config, with_overrides
 from hierfedcea.engine import Job, MultiplexRunner
 from hierfedcea.inprocess import InProcessGrid
@@ -93,20 +93,23 @@ def run(args: argparse.Namespace, entries: list[dict[str, Any]], root: Path) -> 
         out[str(name)] = {
             "validation": curve,
             "test": final,
-            "distance": _distance(job_cfg, job.arrays, grid, int(job.index)),
+            "distance": _distance(job_cfg, job.arrays, grid, root, str(name)),
         }
     return out
 
 
-def _distance(cfg: RunConfig, arrays: Any, grid: InProcessGrid, job: int) -> float:
+def _distance(cfg: RunConfig, arrays: Any, grid: InProcessGrid, root: Path, name: str) -> float:
     """L2 distance of the final model(s) from round 0 (see the module docstring)."""
     init = state_arrays(initial_model(cfg))
     final = record_to_arrays(arrays)
     per_facility = []
     clusters = {k.split("/", 1)[0] for k in final if k.startswith("cluster:")}
-    for ctx in grid.contexts.values():
+    for node, ctx in grid.contexts.items():
         model = dict(init)
-        local = load_state(ctx, job).local
+        fid = facility_of(cfg, node - 1).facility_id
+        store = durable_state({}, str(root), ctx.run_id, fid, name)  # the facility's own store
+        state = store.load(cfg.num_server_rounds) if store is not None else None
+        local = state.local if state is not None else {}
         model.update(local)
         for key, value in final.items():
             prefix, _, name = key.partition("/")

@@ -23,6 +23,7 @@ from flwr.app import ArrayRecord, Context, Message, MetricRecord, RecordDict
 from numpy.typing import NDArray
 
 from hierfedcea.clients import onpolicy
+from hierfedcea.clients.durable import DurableState, durable_state
 from hierfedcea.clients.facility import (
     FacilityData,
     evaluate_model,
@@ -104,6 +105,39 @@ class Call:
     def tier_map(self) -> TierMap:
         """The method's tier map."""
         return tier_map_for(self.cfg)
+
+    def _config_value(self, key: str, default: Any) -> Any:
+        config = self.msg.content.config_records.get("config")
+        return config.get(key, default) if config is not None else default
+
+    def durable(self) -> DurableState | None:
+        """The facility's versioned state store for this job (None: ``context.state`` only)."""
+        name = str(self._config_value("job-name", "")) or f"job{self.job}"
+        return durable_state(
+            self.context.node_config,
+            self.cfg.output_dir,
+            self.context.run_id,
+            facility_of(self.cfg, self.index).facility_id,
+            name,
+        )
+
+    def load_state(self, *, final: bool = False) -> FacilityState:
+        """The facility's state before this round (after round ``server-round``: ``final``)."""
+        store = self.durable()
+        if store is None:
+            return load_state(self.context, self.job)
+        up_to = self.server_round if final else self.server_round - 1
+        found = store.load(up_to, str(self._config_value("run-key", "")))
+        return found if found is not None else FacilityState()
+
+    def save_state(self, fs: FacilityState) -> None:
+        """Store ``fs`` as the facility's state after this round."""
+        store = self.durable()
+        if store is None:
+            save_state(self.context, self.job, fs)
+            return
+        keep_from = int(self._config_value("checkpoint-round", 0))
+        store.save(fs, self.server_round, keep_from, str(self._config_value("run-key", "")))
 
     @property
     def proximal_mu(self) -> float:
@@ -256,6 +290,21 @@ def _tier_of_key(key: str) -> str:
     return parse_record_key(key)[0].value
 
 
+def is_attacker(call: Call) -> bool:
+    """Whether this facility attacks in this round (``attack.*``; from ``start-round`` on)."""
+    attack = call.cfg.attack
+    return (
+        attack.kind != "none"
+        and call.server_round >= attack.start_round
+        and call.index in attackers(call.cfg)
+    )
+
+
+def attackers(cfg: RunConfig) -> frozenset[int]:
+    """Indices of the job's Byzantine facilities (drawn from the seed)."""
+    return _attackers(cfg.fleet.num_facilities, cfg.attack.fraction, cfg.seed)
+
+
 # ---------------------------------------------------------------------------- tiered
 class TieredClient:
     """HierFedCEA, FedAvg, FedProx, FedPer, Local-Only and the robust-aggregation baselines."""
@@ -353,7 +402,7 @@ class TieredClient:
     def begin_train(self, call: Call) -> TrainRound:
         """A TRAIN message up to the local round: state, received tiers, per-round evaluation."""
         t0 = time.perf_counter()
-        fs = load_state(call.context, call.job)
+        fs = call.load_state()
         received = received_parameters(call.msg.content.array_records["arrays"])
         self.handoff(call, fs, received)
         # on-policy days run the received tiers with the facility's own (DP-trained) local
@@ -388,7 +437,7 @@ class TieredClient:
         fs.local_steps += result.steps
         fs.rounds += 1
         fs.ledger = result.ledger
-        save_state(call.context, call.job, fs)
+        call.save_state(fs)
         arrays = self._reply_arrays(call, begun.received, new)
         metrics.update(self._train_metrics(call, local_data(call).num_train, fs, result))
         metrics["client-seconds"] = time.perf_counter() - begun.t0
@@ -397,9 +446,7 @@ class TieredClient:
     def _reply_arrays(self, call: Call, received: Arrays, new: Mapping[str, Any]) -> ArrayRecord:
         record = shared_record(new, call.tier_map)
         attack = call.cfg.attack
-        if attack.kind == "none" or call.index not in _attackers(
-            call.cfg.fleet.num_facilities, attack.fraction, call.cfg.seed
-        ):
+        if not is_attacker(call):
             return record
         keys = {record_key(call.tier_map.tier_of(n), n): n for n in received}
         sent = {k: np.asarray(received[n]) for k, n in keys.items()}
@@ -412,8 +459,9 @@ class TieredClient:
     def _train_metrics(
         self, call: Call, n: int, fs: FacilityState, result: LocalTrainResult
     ) -> dict[str, float]:
+        lie = call.cfg.attack.num_examples_factor if is_attacker(call) else 1.0
         out = {
-            "num-examples": float(n),
+            "num-examples": float(n) * lie,
             "local-steps": float(fs.local_steps),
             "train-loss": float(result.mean_loss),
             "facility-index": float(call.index),
@@ -444,7 +492,7 @@ class TieredClient:
     def evaluate(self, call: Call) -> RecordDict:
         """Handle the final EVALUATE message: the deployed model over the long horizon."""
         t0 = time.perf_counter()
-        fs = load_state(call.context, call.job)
+        fs = call.load_state(final=True)
         received = received_parameters(call.msg.content.array_records["arrays"])
         data = local_data(call)
         model = self.final_model(call, fs, received)
@@ -490,6 +538,6 @@ class TieredClient:
                 ledger=fs.ledger,
             )
             fs.ledger = result.ledger
-            save_state(call.context, call.job, fs)
+            call.save_state(fs)
             model = dict(state_arrays(trainer.model))
         return model

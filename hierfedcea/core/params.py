@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from hierfedcea.core.bounds import InfluenceBounds
 from hierfedcea.core.validation import require_bool, require_choice, require_int, require_real
+from hierfedcea.errors import ConfigError
 
 __all__ = ["NEW_CLUSTER_INITS", "REFINEMENT_RULES", "HierFedCEAParams"]
 
@@ -56,6 +59,10 @@ class HierFedCEAParams:
     hysteresis : float
         ``"smoothed"`` only: a facility that moved needs a gain above ``tau + hysteresis``
         to move again, in [0, 1].
+    bounds : InfluenceBounds
+        How far one reply can move a tier and how much it can weigh
+        (:mod:`hierfedcea.core.bounds`); ``InfluenceBounds(mode="off")`` is the paper's
+        Algorithm 1 as written.
     """
 
     tau: float = 0.15
@@ -70,6 +77,7 @@ class HierFedCEAParams:
     new_cluster_init: str = "fleet-mean"
     refinement: str = "paper"
     hysteresis: float = 0.1
+    bounds: InfluenceBounds = field(default_factory=InfluenceBounds)
 
     def __post_init__(self) -> None:
         require_real("tau", self.tau, 0.0, 1.0)
@@ -84,6 +92,10 @@ class HierFedCEAParams:
         require_choice("new_cluster_init", self.new_cluster_init, NEW_CLUSTER_INITS)
         require_choice("refinement", self.refinement, REFINEMENT_RULES)
         require_real("hysteresis", self.hysteresis, 0.0, 1.0)
+        if isinstance(self.bounds, Mapping):  # from to_dict()
+            object.__setattr__(self, "bounds", InfluenceBounds(**self.bounds))
+        if not isinstance(self.bounds, InfluenceBounds):
+            raise ConfigError(f"bounds must be an InfluenceBounds. Found {self.bounds!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly copy of the fields."""

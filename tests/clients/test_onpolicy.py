@@ -8,8 +8,8 @@ import torch
 
 from hierfedcea.client_app import app as client_app
 from hierfedcea.clients import onpolicy
+from hierfedcea.clients.durable import durable_state
 from hierfedcea.clients.facility import derived_seed, facility_of
-from hierfedcea.clients.state import load_state
 from hierfedcea.clients.store import FacilityStore
 from hierfedcea.config import RunConfig, to_run_config, with_overrides
 from hierfedcea.inprocess import InProcessGrid
@@ -86,7 +86,11 @@ def test_credible_rounds_train_on_the_window_and_the_ledger_counts_each_rounds_r
         fid = facility_of(cfg, node - 1).facility_id
         sizes = [r["facilities"][fid]["num-examples"] for r in rounds]
         assert all(900 < n < 2 * 1100 for n in sizes)  # two days of ~1,000 states
-        ledger = load_state(ctx, 0).ledger
+        durable = durable_state({}, str(tmp_path), ctx.run_id, fid, "hierfedcea-full-seed0")
+        assert durable is not None
+        state = durable.load(3)  # the facility's state after round 3 (its durable store)
+        assert state is not None
+        ledger = state.ledger
         assert ledger is not None
         assert ledger.steps == 3 * 3
         rates = {round(64 / n, 12) for n in sizes}
