@@ -23,7 +23,7 @@ def _hydra(overrides: list[str]):
 
 def test_help_lists_the_groups_hierfedcea_run_can_use_and_not_the_experiments():
     groups = dict(line.split(": ", 1) for line in run_config_groups(CONF).splitlines())
-    assert set(groups) == {"fleet", "privacy", "strategy", "training"}
+    assert set(groups) == {"fleet", "privacy", "protocol", "strategy", "training"}
     assert groups["fleet"] == ", ".join(sorted(p.stem for p in (CONF / "fleet").glob("*.yaml")))
     template = _hydra([]).help.template
     assert "strategy: " in template
