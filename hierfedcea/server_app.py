@@ -15,7 +15,7 @@ from __future__ import annotations
 import time
 import uuid
 from collections.abc import Callable
-from logging import ERROR, INFO
+from logging import ERROR, INFO, WARNING
 from pathlib import Path
 
 from flwr.app import ConfigRecord, Context, Message, MessageType, RecordDict
@@ -24,6 +24,11 @@ from flwr.supercore import log
 from flwr.superlink.grid import InMemoryGrid
 
 from hierfedcea.clients.facility import facility_of
+from hierfedcea.clients.observations import (
+    ObservationReader,
+    facility_store_base,
+    job_directory,
+)
 from hierfedcea.config import RunConfig, from_run_config, to_run_config
 from hierfedcea.engine import Job, MultiplexRunner
 from hierfedcea.errors import ConfigError, HierFedCEAError
@@ -118,6 +123,13 @@ def _late_joiner(
     return lambda server_round: others if server_round < cs.join_round else None
 
 
+def _run_id(grid: Grid) -> int:
+    try:
+        return int(grid.run.run_id)
+    except (AttributeError, TypeError, ValueError):
+        return 0
+
+
 def run_jobs(
     grid: Grid, cfg: RunConfig, *, echo: bool = True, node_wait_s: float = _NODE_WAIT_S
 ) -> Path:
@@ -168,9 +180,15 @@ def run_jobs(
     )
     run_key = uuid.uuid4().hex  # kept from config.json by a resume
     jobs = []
+    # simulation: the facilities' stores are on this machine (the omniscient observer)
+    stores = facility_store_base({}, cfg.output_dir, _run_id(grid))
+    notes: dict[str, list[str]] = {}
     for index, (name, job_cfg) in enumerate(zip(names, jobs_cfg, strict=True)):
         strategy, initial = build_strategy(job_cfg, len(nodes))
         recorder = JobRecorder(root / name if len(jobs_cfg) > 1 else root)
+        job_notes = list(job_cfg.privacy.notes())
+        if job_notes:
+            notes[name] = job_notes
         job = Job(
             name=name,
             index=index,
@@ -179,6 +197,7 @@ def run_jobs(
             num_rounds=job_cfg.num_server_rounds,
             recorder=recorder,
             active_nodes=_late_joiner(job_cfg, nodes, identities),
+            observations=ObservationReader(stores, job_directory(name, index)),
             run_key=run_key,
         )
         if cfg.resume:
@@ -189,9 +208,12 @@ def run_jobs(
                 "job": name,
                 "index": index,
                 "run_key": job.run_key,
+                "privacy_notes": job_notes,
             }
         )
         jobs.append(job)
+    for note in sorted({n for ns in notes.values() for n in ns}):
+        log(WARNING, "privacy: %s (jobs: %s)", note, [j for j, ns in notes.items() if note in ns])
     log(INFO, "hierfedcea: %d job(s), %d facilities, writing to %s", len(jobs), len(nodes), root)
     printer = RoundPrinter(echo=echo)
     runner = MultiplexRunner(
@@ -217,8 +239,12 @@ def run_jobs(
         "jobs": {j.name: {"failed": j.failed, "dir": str(j.recorder.directory)} for j in jobs},
         "wall_seconds": wall,
         "prepare_s": prepare_s,
+        "privacy_notes": notes,
     }
     atomic_write_json(root / "run.json", summary)
+    for name, job_notes in notes.items():
+        for note in job_notes:
+            log(WARNING, "privacy: job %s: %s", name, note)
     finish_run(root, [j.recorder.directory for j in jobs], prepare_s + wall, echo=echo)
     failed = {j.name: j.failed for j in jobs if j.failed}
     if failed:

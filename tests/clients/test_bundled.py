@@ -76,6 +76,7 @@ def _close(a: object, b: object, where: str) -> None:
 
 
 def _job_dirs(tmp_path) -> list:  # type: ignore[no-untyped-def]
+    # the job directories (the facilities' stores are a directory there too)
     return sorted(p for p in tmp_path.iterdir() if (p / "config.json").is_file())
 
 
