@@ -22,7 +22,7 @@ import numpy as np
 from flwr.app import ArrayRecord, Context, Message, MetricRecord, RecordDict
 from numpy.typing import NDArray
 
-from hierfedcea.clients import observations
+from hierfedcea.clients import observations, onpolicy
 from hierfedcea.clients.durable import DurableState, durable_state
 from hierfedcea.clients.facility import (
     FacilityData,
@@ -43,6 +43,7 @@ from hierfedcea.clients.state import FacilityState, load_state, save_state
 from hierfedcea.clients.store import FacilityStore
 from hierfedcea.config import RunConfig
 from hierfedcea.core.attacks import corrupt_parameters
+from hierfedcea.errors import ConfigError
 from hierfedcea.methods import method_spec, tier_map_for
 from hierfedcea.model import PIDMLP, state_arrays
 from hierfedcea.privacy.accounting import PrivacySpend
@@ -95,6 +96,7 @@ class Call:
     job: int
     index: int
     server_round: int
+    data: FacilityData | None = None
 
     @property
     def tier_map(self) -> TierMap:
@@ -174,7 +176,16 @@ def data_days(call: Call) -> float | None:
 
 
 def local_data(call: Call) -> FacilityData:
-    """The facility's local dataset for this round."""
+    """The facility's local dataset for this round.
+
+    Logged data: its history window.  On-policy data (``testbed.data``): the window this
+    round's collection made (:meth:`TieredClient.round_data`), else the stored one.
+    """
+    if call.data is not None:
+        return call.data
+    if call.cfg.testbed.data == "on-policy":
+        window = onpolicy.load_window(call.store, call.cfg, call.index, data_days(call))
+        return onpolicy.window_data(window, call.cfg.testbed.features)
     return facility_data(call.cfg, call.index, data_days(call))
 
 
@@ -183,15 +194,18 @@ def planning_examples(call: Call) -> int:
 
     Its sampling rate q = B / n only falls as its data grows, so noise calibrated at the
     first round's q is conservative for every later round (the ledger records the real q).
+    On-policy data: the logged days the window starts from (each later window holds
+    ``window-days`` days of about the same number of samples; the ledger records each q).
     """
     return _planning_examples(call.cfg, call.index)
 
 
 def _planning_examples(cfg: RunConfig, index: int) -> int:
     cs = cfg.coldstart
-    if index == cs.facility:
-        return facility_data(cfg, index, min(cs.days_per_round, cfg.fleet.data_days)).num_train
-    return facility_data(cfg, index).num_train
+    days = min(cs.days_per_round, cfg.fleet.data_days) if index == cs.facility else None
+    if cfg.testbed.data == "on-policy":
+        return len(onpolicy.seed_window(cfg, index, days))
+    return facility_data(cfg, index, days).num_train
 
 
 def prepare_plan(cfg: RunConfig, index: int, steps: int | None = None) -> None:
@@ -365,6 +379,50 @@ class TieredClient:
         )
         return result, {}
 
+    def round_data(self, call: Call, fs: FacilityState, deployed: Arrays | None) -> FacilityData:
+        """The round's training data; on-policy data first operate ``deployed`` for a day."""
+        if call.cfg.testbed.data == "on-policy":
+            if deployed is None:
+                raise ConfigError("on-policy data need the deployed model")
+            window = onpolicy.collect(
+                call.store,
+                call.cfg,
+                call.index,
+                call.server_round,
+                deployed,
+                fresh=fs.rounds == 0,
+                history_days=data_days(call),
+            )
+            call.data = onpolicy.window_data(window, call.cfg.testbed.features)
+        return local_data(call)
+
+    def handoff(self, call: Call, fs: FacilityState, received: Arrays) -> None:
+        """Re-fit the local tier to a new cluster's model (``cluster-moved``, smoothed rule).
+
+        ``aggregation.handoff-steps`` local steps from the received shared tiers, through the
+        same (DP) trainer and ledger as a round; only the local tier is kept.
+        """
+        steps = call.cfg.strategy.handoff_steps
+        config = call.msg.content.config_records.get("config")
+        if steps == 0 or config is None or int(config.get("cluster-moved", 0)) != 1:  # type: ignore[arg-type]
+            return
+        data = local_data(call)
+        trainer = self.trainer(call)
+        trainer.load(self._full(call, fs, received))
+        result = trainer.train(
+            data.X_train,
+            data.Y_train,
+            steps=steps,
+            prox_ref=received or None,
+            generator=train_generator(call.cfg, call.index, call.server_round, stream=3),
+            ledger=fs.ledger,
+            server_round=call.server_round,
+        )
+        new = state_arrays(trainer.model)
+        fs.local = {n: new[n] for n in call.tier_map.names(Tier.LOCAL)}
+        fs.local_steps += result.steps
+        fs.ledger = result.ledger
+
     def train(self, call: Call) -> RecordDict:
         """Handle a TRAIN message."""
         begun = self.begin_train(call)
@@ -378,6 +436,12 @@ class TieredClient:
         t0 = time.perf_counter()
         fs = call.load_state()
         received = received_parameters(call.msg.content.array_records["arrays"])
+        self.handoff(call, fs, received)
+        # on-policy days run the received tiers with the facility's own (DP-trained) local
+        # tier: a deployment step that is no DP release (Per-FedAvg's plain adaptation step)
+        # would make the logged states depend on the data beyond what the ledger counts
+        operated = self._full(call, fs, received) if call.cfg.testbed.data == "on-policy" else None
+        self.round_data(call, fs, operated)  # sets call.data: the round's window
         metrics: dict[str, float] = {}
         if call.cfg.eval.round_hours > 0:
             deployed = self.deployed(call, fs, received)

@@ -21,7 +21,15 @@ from hierfedcea.clients.datacache import cached_arrays
 from hierfedcea.config import RunConfig
 from hierfedcea.errors import ConfigError
 from hierfedcea.model import PIDMLP, paper_view
-from hierfedcea.sim import Facility, MLPPolicy, Policy, evaluate, make_dataset, make_fleet
+from hierfedcea.sim import (
+    Dataset,
+    Facility,
+    MLPPolicy,
+    Policy,
+    evaluate,
+    make_dataset,
+    make_fleet,
+)
 from hierfedcea.sim.features import scale_features, scale_gains
 
 __all__ = [
@@ -31,11 +39,13 @@ __all__ = [
     "evaluate_policy",
     "facility_data",
     "facility_of",
+    "logged_dataset",
+    "scaled_data",
     "train_generator",
 ]
 
 #: Purposes of derived seeds (distinct streams from one job seed).
-_DATA, _EVAL, _TRAIN, _FINAL = 1, 2, 3, 4
+_DATA, _EVAL, _TRAIN, _FINAL, _ONPOLICY = 1, 2, 3, 4, 5
 
 
 def derived_seed(seed: int, index: int, purpose: int, *extra: int) -> int:
@@ -89,6 +99,63 @@ def _tensor(a: NDArray[np.floating]) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
 
 
+@lru_cache(maxsize=256)
+def _logged(
+    num_facilities: int,
+    heterogeneity: str,
+    seed: int,
+    index: int,
+    days: float,
+    labels: str,
+    features: str,
+) -> Dataset:
+    fleet = _fleet(num_facilities, heterogeneity, seed)
+    return make_dataset(
+        fleet[index],
+        days=days,
+        seed=derived_seed(seed, index, _DATA),
+        labels=labels,
+        features=features,
+    )
+
+
+def _data_key(
+    cfg: RunConfig, index: int, days: float | None
+) -> tuple[int, str, int, int, float, str, str]:
+    """What a facility's logged data depend on (validates the index)."""
+    facility_of(cfg, index)
+    return (
+        cfg.fleet.num_facilities,
+        cfg.fleet.heterogeneity,
+        cfg.seed,
+        index,
+        float(cfg.fleet.data_days if days is None else days),
+        cfg.testbed.labels,
+        cfg.testbed.features,
+    )
+
+
+def logged_dataset(cfg: RunConfig, index: int, days: float | None = None) -> Dataset:
+    """The facility's history logged under its commissioning controller (physical units).
+
+    ``days`` from day 0 (default the config's ``fleet.data-days``), labelled and featured
+    as the job's testbed says (``testbed.labels``, ``testbed.features``).
+    """
+    return _logged(*_data_key(cfg, index, days))
+
+
+def scaled_data(train: Dataset, val: Dataset | None, features: str) -> FacilityData:
+    """Scaled tensors of a training (and validation) dataset of feature mode ``features``."""
+    empty = np.zeros((0, 7)), np.zeros((0, 3))
+    xv, yv = (val.X, val.Y) if val is not None else empty
+    return FacilityData(
+        _tensor(scale_features(train.X, features)),
+        _tensor(scale_gains(train.Y)),
+        _tensor(scale_features(xv, features)),
+        _tensor(scale_gains(yv)),
+    )
+
+
 @lru_cache(maxsize=2048)  # a sweep of 35 seeds x 30 facilities: ~0.4 MB each
 def _data(
     num_facilities: int,
@@ -96,20 +163,22 @@ def _data(
     seed: int,
     index: int,
     days: float,
+    labels: str,
+    features: str,
     val_fraction: float,
 ) -> FacilityData:
     def build() -> dict[str, NDArray[np.floating]]:
-        fleet = _fleet(num_facilities, heterogeneity, seed)
-        dataset = make_dataset(fleet[index], days=days, seed=derived_seed(seed, index, _DATA))
-        train, val = dataset.split(val_fraction)
+        logged = _logged(num_facilities, heterogeneity, seed, index, days, labels, features)
+        train, val = logged.split(val_fraction)
         return {
-            "X_train": scale_features(train.X),
+            "X_train": scale_features(train.X, features),
             "Y_train": scale_gains(train.Y),
-            "X_val": scale_features(val.X),
+            "X_val": scale_features(val.X, features),
             "Y_val": scale_gains(val.Y),
         }
 
-    key = {"fleet": [num_facilities, heterogeneity, seed], "index": index, "days": days}
+    key = {"fleet": [num_facilities, heterogeneity, seed], "index": index, "days": days,
+           "labels": labels, "features": features}  # fmt: skip
     a = cached_arrays({**key, "val_fraction": val_fraction}, build)  # shared by all workers
     return FacilityData(
         _tensor(a["X_train"]), _tensor(a["Y_train"]), _tensor(a["X_val"]), _tensor(a["Y_val"])
@@ -117,16 +186,8 @@ def _data(
 
 
 def facility_data(cfg: RunConfig, index: int, days: float | None = None) -> FacilityData:
-    """The facility's local dataset (``days`` of history; default the config's window)."""
-    facility_of(cfg, index)  # validates the index
-    return _data(
-        cfg.fleet.num_facilities,
-        cfg.fleet.heterogeneity,
-        cfg.seed,
-        index,
-        float(cfg.fleet.data_days if days is None else days),
-        float(cfg.fleet.val_fraction),
-    )
+    """The facility's logged dataset, split in time (``days`` of history; default the window)."""
+    return _data(*_data_key(cfg, index, days), float(cfg.fleet.val_fraction))
 
 
 def evaluate_model(
@@ -154,7 +215,7 @@ def evaluate_model(
     """
     if days <= 0:
         return {}
-    policy = MLPPolicy(**paper_view(model))
+    policy = MLPPolicy.from_paper_view(paper_view(model), cfg.testbed.features)
     return evaluate_policy(cfg, index, policy, days=days, start_day=start_day, final=final)
 
 

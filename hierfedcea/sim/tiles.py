@@ -89,6 +89,7 @@ def _tile_loop(  # type: ignore[no-untyped-def]
         op, opol, os_, om, olg = o1 * _NP, o1 * _NPOL, o1 * _NS, o1 * _NM, o1 * _NL
         ob, ox, oin, o3, o4 = o1 * _NB, o1 * _NX, o1 * n_grid * _NIN, 3 * o1, 4 * o1
         lo_m, lo_o, lo_c, hi = BOUNDS[t, 1], BOUNDS[t, 2], BOUNDS[t, 3], BOUNDS[t, 4]
+        ia_hi = BOUNDS[t, 5]
         c_day = k0 % spd  # counters instead of integer modulo in the hot loop
         c_upd = k0 % upd
         c_slow = k0 % SLOW_EVERY
@@ -133,6 +134,16 @@ def _tile_loop(  # type: ignore[no-untyped-def]
                         lane_view(GAINT, o3 + j),
                     )
                     set_gains(s, gi[0] * pol[36], gi[1] * pol[37], gi[2] * pol[38], first)
+                for j in range(hi, ia_hi):  # the MLP on the integral action Ki I
+                    s, pol, p = (
+                        lane_view(ST, os_ + j),
+                        lane_view(POLT, opol + j),
+                        lane_view(PT, op + j),
+                    )
+                    _, target, _ = schedule(p, hour)
+                    x0, x1, x2, x3, x4, x5, x6 = features(s, target)
+                    kp, ki, kd = mlp_gains(pol, x0, x1, x2, x3, x4, x5, s[L.S_KI] * x6)
+                    set_gains(s, kp * pol[36], ki * pol[37], kd * pol[38], first)
             slot = k & BUF_MASK
             changed = 0  # integer OR reductions vectorise; float max ones do not
             for j in range(TILE):  # loop A: inputs, schedule, control, ring buffers
@@ -281,7 +292,7 @@ def run_numba(
     orig = np.full(n_tiles * TILE, -1, dtype=np.int64)
     orig[:n_l] = order
     kinds = KIND[idx].reshape(n_tiles, TILE)
-    bounds = np.stack([np.searchsorted(row, np.arange(5), side="left") for row in kinds]).astype(
+    bounds = np.stack([np.searchsorted(row, np.arange(6), side="left") for row in kinds]).astype(
         np.int64
     )
     step_g = dt / grid_dt
