@@ -7,7 +7,8 @@ Ray worker and every worker memoises on its own, so without a shared cache each 
 (and each run of a sweep) builds every facility's data again.  :func:`cached_arrays`
 keeps the arrays in ``$HIERFEDCEA_DATA_CACHE`` (default
 ``$XDG_CACHE_HOME/hierfedcea/datasets``, i.e. ``~/.cache/hierfedcea/datasets``), in a
-directory named by a digest of the simulator package's sources, one ``.npz`` per key,
+directory named by :data:`CACHE_VERSION` and a digest of the simulator package's
+sources, one ``.npz`` per key,
 written atomically (a temporary file, then ``os.replace``).  A cache that cannot be read
 or written is skipped: the data are built as before.
 """
@@ -26,15 +27,22 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["cached_arrays", "data_cache_dir"]
+__all__ = ["CACHE_VERSION", "cached_arrays", "data_cache_dir"]
+
+
+#: Version of the cached datasets' meaning, part of the cache key beside the sources'
+#: digest.  Bump it when the data change for a reason the digest may not see.  2: trace
+#: samples no longer draw sensor noise (tracing only observes), so every dataset changed.
+CACHE_VERSION = 2
 
 
 @functools.cache
 def _sim_digest() -> str:
-    """SHA-256 of every module of :mod:`hierfedcea.sim` (the data depend on all of them)."""
+    """SHA-256 of :data:`CACHE_VERSION` and every module of :mod:`hierfedcea.sim`."""
     import hierfedcea.sim as sim
 
     h = hashlib.sha256()
+    h.update(f"datasets-v{CACHE_VERSION}".encode())
     for path in sorted(Path(sim.__file__).parent.glob("*.py")):
         h.update(path.name.encode())
         h.update(path.read_bytes())
@@ -48,7 +56,7 @@ def data_cache_dir() -> Path:
         "hierfedcea",
         "datasets",
     )
-    return Path(base) / f"sim-{_sim_digest()[:16]}"
+    return Path(base) / f"sim-v{CACHE_VERSION}-{_sim_digest()[:16]}"
 
 
 def cached_arrays(

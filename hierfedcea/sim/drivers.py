@@ -144,9 +144,9 @@ def run_numpy(
         plant_step(p, s, t_out, w_out, ghi, ev_m, ev_v, lamp, dt)
         overshoot_close(m, s, overshoot_track(s, target))
         x = sense(p, s, x, dt)
-        rec = tr_every > 0 and (k + 1) % tr_every == 0
-        if (k + 1) % upd == 0 or rec:
+        if (k + 1) % upd == 0:  # not on trace samples: tracing only observes
             x = sense_features(p, s, x)
+        rec = tr_every > 0 and (k + 1) % tr_every == 0
         if rec and (k + 1) // tr_every - 1 < TR.shape[1]:
             _, tgt1, _ = schedule(p, ((k + 1) % spd) * (dt / 3600.0))
             row = TR[:, (k + 1) // tr_every - 1, :].T

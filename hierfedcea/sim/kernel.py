@@ -324,7 +324,7 @@ def measure(p: Real, s: Real, n1: Real, n2: Real, dt: float) -> None:
 
 @jitable
 def measure_features(p: Real, s: Real, n3: Real, n4: Real, n5: Real) -> None:
-    """Noisy leaf-temperature (IR), CO2 and PPFD sensors (read at gain updates and samples)."""
+    """Noisy leaf-temperature (IR), CO2 and PPFD sensors (read before each gain update)."""
     s[L.S_MTL] = s[L.S_TL] + p[L.P_SIG_TL] * n3
     s[L.S_MCO2] = np.maximum(s[L.S_CO2] + p[L.P_SIG_CO2] * n4, 0.0)
     s[L.S_MPPFD] = np.maximum(s[L.S_PPFD] * (1.0 + p[L.P_SIG_PPFD] * n5), 0.0)
@@ -336,6 +336,8 @@ def record(row: Real, p: Real, s: Real, t_s: float, target: Real, t_out: Real, l
 
     ``lamp`` and ``t_out`` are the step's inputs; powers and transpiration are those of the
     step that just ended (actuator outputs and COPs do not change in :func:`plant_step`).
+    The features are the controller's latest readings (T and RH of this step, leaf-T, CO2
+    and PPFD of the last gain update): recording reads state and writes only ``row``.
     """
     t = s[L.S_T]
     es = s[L.S_ES]
@@ -404,7 +406,11 @@ def sense(p: Real, s: Real, x: Real, dt: float) -> Real:
 
 @jitable
 def sense_features(p: Real, s: Real, x: Real) -> Real:
-    """Read the leaf-T, CO2 and PPFD sensors (after :func:`sense`, at gain updates and samples).
+    """Read the leaf-T, CO2 and PPFD sensors (after :func:`sense`, before each gain update).
+
+    Not on trace samples: a trace records the readings the controller last took (the
+    leaf-T, CO2 and PPFD of the last gain update), so tracing draws no noise and a traced
+    run equals an untraced one.
 
     Returns the new RNG state ``x``.
     """

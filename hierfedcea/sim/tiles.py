@@ -21,7 +21,7 @@ L     ``ledger_step``                                       if ``ledger``
 M     ``accumulate``                                        after the warm-up
 O     overshoot windows of set-point steps (per lane)       if a target changed
 D     ``plant_step``, ``overshoot_track``, ``sense``         every step
-E     ``sense_features``                                    before gain updates
+E     ``sense_features``                                    before gain updates only
 R     ``record``                                            trace samples
 ====  ===================================================  ====================
 
@@ -212,7 +212,7 @@ def _tile_loop(  # type: ignore[no-untyped-def]
                     s, x, m = lane_view(ST, os_ + j), lane_view(XT, ox + j), lane_view(MT, om + j)
                     overshoot_close(m, s, x[_X_CL])
             rec = c_rec == 0
-            if c_upd == upd - 1 or rec:  # loop E
+            if c_upd == upd - 1:  # loop E (not on trace samples: tracing only observes)
                 for j in range(TILE):
                     p, s, r = lane_view(PT, op + j), lane_view(ST, os_ + j), lane_view(RNGT, o1 + j)
                     r[0] = sense_features(p, s, r[0])

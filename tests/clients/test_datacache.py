@@ -63,3 +63,29 @@ def test_facility_data_is_the_same_from_the_cache(
     for name in ("X_train", "Y_train", "X_val", "Y_val"):
         assert getattr(loaded, name).dtype == getattr(built, name).dtype
         assert bool((getattr(loaded, name) == getattr(built, name)).all())
+
+
+def test_version_bump_leaves_stale_data_behind(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """Data cached under another CACHE_VERSION are not loaded: they are built again."""
+    monkeypatch.setenv("HIERFEDCEA_DATA_CACHE", str(tmp_path))
+    calls = []
+
+    def build() -> dict[str, np.ndarray]:
+        calls.append(1)
+        return {"X": np.full(2, float(len(calls)))}
+
+    datacache._sim_digest.cache_clear()
+    monkeypatch.setattr(datacache, "CACHE_VERSION", datacache.CACHE_VERSION - 1)
+    old_dir = datacache.data_cache_dir()
+    assert datacache.cached_arrays({"k": 1}, build)["X"][0] == 1.0
+    datacache._sim_digest.cache_clear()
+    monkeypatch.undo()
+    monkeypatch.setenv("HIERFEDCEA_DATA_CACHE", str(tmp_path))
+    try:
+        assert datacache.data_cache_dir() != old_dir
+        assert datacache.cached_arrays({"k": 1}, build)["X"][0] == 2.0  # rebuilt
+    finally:
+        datacache._sim_digest.cache_clear()
+    assert len(calls) == 2

@@ -70,6 +70,37 @@ def test_numba_and_numpy_paths_agree_to_round_off() -> None:
     np.testing.assert_allclose(fast.state, ref.state, rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_tracing_only_observes(backend: str) -> None:
+    """A traced run equals the untraced one exactly: metrics, end state, RNG, control actions.
+
+    Trace intervals on and off the 60-s gain-update grid (10 s: every step; 70 s and 860 s,
+    the dataset's period, fall between gain updates).  The control actions over time: the
+    every-step trace (u, v, the four actuator outputs, gains, ...) subsampled equals the
+    coarser traces, sample for sample.
+    """
+    fleet = make_fleet(30, "full", seed=0)
+    facs = [fleet[i] for i in (0, 7, 18, 26, 14, 13, 27)]  # every kind of policy
+    pols = _mixed_policies(facs)
+    kw = {"days": 0.1, "seed": 5, "backend": backend, "ledger": True}
+    plain = simulate(facs, pols, **kw)
+    assert plain.traces is None
+    every_step = None
+    for every in (10.0, 70.0, 860.0):
+        traced = simulate(facs, pols, trace_every_s=every, **kw)
+        assert traced.traces is not None
+        assert traced.traces.data.shape[1] == 864 // round(every / 10.0)
+        if every_step is None:
+            every_step = traced.traces.data  # every 10-s step: the control actions over time
+        else:  # the same samples, whatever else was traced
+            r = round(every / 10.0)
+            np.testing.assert_array_equal(traced.traces.data, every_step[:, r - 1 :: r])
+        for a, b in zip(traced.records, plain.records, strict=True):
+            np.testing.assert_equal(a.as_dict(), b.as_dict())  # identical, NaN == NaN
+        np.testing.assert_array_equal(traced.state, plain.state)
+        np.testing.assert_array_equal(traced.ledger, plain.ledger)
+
+
 def test_same_seed_same_metrics_other_seed_differs() -> None:
     facs = make_fleet(4, "full", seed=1)
     pols = [oracle_policy(f) for f in facs]
