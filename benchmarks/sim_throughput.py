@@ -14,14 +14,19 @@ Measures, in one process and side by side:
 * the compiled kernel alone (``tiles.run_numba`` on the prepared oracle fleet, one call
   over ``--kernel-days``) and its flops per zone-step, counted from the code by
   :func:`hierfedcea.sim.flops.flops_per_zone_step` (convention there: + - * / count 1, a
-  fused multiply-add 2, exp its 32 as written, min/max/compare/select and integer work 0);
+  fused multiply-add 2, exp its 35 as written, min/max/compare/select and integer work 0);
 * the peak float64 flop rate of one core (:func:`peak_flops`: numba loops of independent
   multiply-add chains on data in L1, best of two loop shapes and several repeats).
 
 ``fraction_of_peak`` = kernel flops per zone-step x kernel zone-steps per second / peak,
-both in float64, the kernel's precision.  Prints a table; the last line is a JSON object
-with ``facility_days_per_s`` (the median oracle-fleet figure, end to end) and
-``fraction_of_peak``.  The simulator never sets thread counts: run it alone on the core.
+both in float64, the kernel's precision, per second of wall time (the issue's figure);
+``fraction_of_peak_cpu`` is the same ratio per second of the thread's CPU time
+(``time.thread_time``).  On an idle core the two agree; on a shared one the kernel's
+0.5-1 s runs are preempted far more often than the peak's 20-ms runs, so the wall-time
+ratio measures the machine's load as much as the kernel.  Prints a table; the last
+line is a JSON object with ``facility_days_per_s`` (the median oracle-fleet figure, end
+to end), ``fraction_of_peak`` and ``fraction_of_peak_cpu``.  The simulator never sets
+thread counts: run it alone on the core.
 """
 
 from __future__ import annotations
@@ -71,14 +76,15 @@ def _fma_blocks(x, a, b, reps):  # type: ignore[no-untyped-def]
     return x
 
 
-def peak_flops(repeats: int = 7, flop_target: float = 4e8) -> float:
+def peak_flops(repeats: int = 7, flop_target: float = 4e8) -> tuple[float, float]:
     """Best measured float64 flop rate of one core (flop/s): multiply-add chains in L1.
 
     Each pass does 2 flops (a multiply and an add, fused) per chain step on every
     element; the arrays (512 B to 16 KiB) stay in L1.  Best over two loop shapes, several
     sizes and ``repeats`` runs: contention from other processes only lowers a run.
+    Returns (per second of wall time, per second of this thread's CPU time).
     """
-    best = 0.0
+    best, best_cpu = 0.0, 0.0
     for shape, fn, steps in (  # multiply-adds per element and pass
         ((64,), _fma_rows, _CHAINS),
         ((256,), _fma_rows, _CHAINS),
@@ -90,14 +96,15 @@ def peak_flops(repeats: int = 7, flop_target: float = 4e8) -> float:
         reps = max(1, int(flop_target / flops_per_pass))
         fn(x, 0.999999, 1e-7, 1)
         for _ in range(repeats):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             fn(x, 0.999999, 1e-7, reps)
             best = max(best, flops_per_pass * reps / (time.perf_counter() - t0))
-    return best
+            best_cpu = max(best_cpu, flops_per_pass * reps / (time.thread_time() - c0))
+    return best, best_cpu
 
 
-def kernel_rate(days: float, repeats: int) -> tuple[float, float]:
-    """(zone-steps per second of the compiled kernel alone, flops per zone-step).
+def kernel_rate(days: float, repeats: int) -> tuple[float, float, float]:
+    """Zone-steps per second of the compiled kernel alone (wall, CPU), flops per zone-step.
 
     The 30-facility oracle fleet is prepared once (weather, disturbances, lanes); each
     repeat runs ``tiles.run_numba`` (pack into tiles, kernel, unpack) over ``days`` from
@@ -123,15 +130,16 @@ def kernel_rate(days: float, repeats: int) -> tuple[float, float]:
             np.zeros((lanes.n, 0, layout.N_TRACE)),
         )  # fmt: skip
 
-    times = []
+    times, cpu = [], []
     runner: Any = run_numba
     for _ in range(repeats):
         a = args()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         runner(*a, 0, n, 0, *consts)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.thread_time() - c0)
     flops = flops_per_zone_step(args(), 0, 6, consts)
-    return lanes.n * n / min(times), flops
+    return lanes.n * n / min(times), lanes.n * n / min(cpu), flops
 
 
 def _timed(fn: Any, repeats: int) -> list[float]:
@@ -169,11 +177,16 @@ def main() -> None:
     # kernel and peak alternately, best of each: on a shared machine other processes only
     # slow a measurement down, and alternating exposes both to the same conditions
     zone_steps_per_s, peak, flops = 0.0, 0.0, 0.0
+    cpu_zone_steps_per_s, cpu_peak = 0.0, 0.0
     for _ in range(args.repeats):
-        rate, flops = kernel_rate(args.kernel_days, 1)
+        rate, cpu_rate, flops = kernel_rate(args.kernel_days, 1)
         zone_steps_per_s = max(zone_steps_per_s, rate)
-        peak = max(peak, peak_flops(repeats=3))
+        cpu_zone_steps_per_s = max(cpu_zone_steps_per_s, cpu_rate)
+        wall_peak, thread_peak = peak_flops(repeats=3)
+        peak = max(peak, wall_peak)
+        cpu_peak = max(cpu_peak, thread_peak)
     achieved = zone_steps_per_s * flops
+    cpu_achieved = cpu_zone_steps_per_s * flops
 
     med_oracle = fac_days / statistics.median(t_oracle)
     best_oracle = fac_days / min(t_oracle)
@@ -201,7 +214,12 @@ def main() -> None:
         ("    flops per zone-step (counted from the code)", f"{flops:.1f}"),
         ("    achieved", f"{achieved / 1e9:.2f} GFLOP/s float64"),
         ("peak of one core (FMA chains in L1, float64)", f"{peak / 1e9:.2f} GFLOP/s"),
-        ("fraction of peak", f"{achieved / peak:.3f}"),
+        ("fraction of peak (wall time)", f"{achieved / peak:.3f}"),
+        (
+            "    per CPU second of the thread: kernel, peak",
+            f"{cpu_achieved / 1e9:.2f}, {cpu_peak / 1e9:.2f} GFLOP/s",
+        ),
+        ("fraction of peak (CPU time)", f"{cpu_achieved / cpu_peak:.3f}"),
     ]
     width = max(len(r[0]) for r in rows)
     for name, value in rows:
@@ -211,6 +229,7 @@ def main() -> None:
             {
                 "facility_days_per_s": round(med_oracle, 1),
                 "fraction_of_peak": round(achieved / peak, 3),
+                "fraction_of_peak_cpu": round(cpu_achieved / cpu_peak, 3),
                 "kernel_zone_steps_per_s": round(zone_steps_per_s),
                 "flops_per_zone_step": round(flops, 1),
                 "achieved_gflops": round(achieved / 1e9, 3),

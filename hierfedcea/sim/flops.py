@@ -11,7 +11,7 @@ LINPACK's):
 * comparisons, ``min``/``max``/``abs``/``sign``/``floor``, negation, selections
   (multiplying by a boolean mask) and integer operations (the xorshift generator, the
   exponent bits of ``exp``) count 0;
-* ``exp`` is :func:`hierfedcea.sim.vecmath.exp`, plain arithmetic, so its 32 flops are
+* ``exp`` is :func:`hierfedcea.sim.vecmath.exp`, plain arithmetic, so its 35 flops are
   counted as executed; any other transcendental ufunc raises (the count would be a guess).
 
 Arithmetic on Python scalars (per-step constants such as ``dt / 3600``) is not per lane

@@ -6,8 +6,11 @@ instead, so that it vectorises:
 
 * range reduction ``x = n ln 2 + r``, ``n = floor(x log2 e + 1/2)``, ``|r| <= ln 2 / 2``,
   with ``ln 2`` split in two (Cody & Waite 1980) so that ``r`` is exact;
-* ``exp(r)`` by its Taylor polynomial of degree 12 (Horner; truncation below 2e-16
-  relative on ``|r| <= 0.347``);
+* ``exp(r)`` by its Taylor polynomial of degree 12 (truncation below 2e-16 relative on
+  ``|r| <= 0.347``), evaluated by Estrin's scheme: pairs ``c_2i + c_2i+1 r``, combined
+  with ``r**2``, ``r**4``, ``r**8``, so that its longest dependency chain is 4
+  multiply-adds instead of Horner's 12 (the kernel's loops are latency-bound; measured:
+  +1-4 % kernel zone-steps per CPU second, docs/performance.md);
 * ``2**n`` built from its bits, ``(n + 1023) << 52`` (:func:`bits_f64`).
 
 Measured against numpy's exp on [-700, 700]: at most 4.5e-16 relative (2 ulp).  The
@@ -15,9 +18,10 @@ argument is clamped to [-708, 709] (results below ~3e-308 are returned as exp(-7
 never subnormal; above 709 as exp(709)); the kernel's arguments lie in [-5, 5] except the
 sigmoid's, whose tail values do not matter.
 
-Flops, counted as written (used by ``benchmarks/sim_throughput.py``): 32 per exp (2 for
-the reduction's ``x log2 e + 1/2``, 4 for ``r``, 24 for the 12 multiply-adds, 1 to add the
-exponent offset, 1 for the scaling); floor, clamps and bit operations count 0.
+Flops, counted as written (used by ``benchmarks/sim_throughput.py``): 35 per exp (2 for
+the reduction's ``x log2 e + 1/2``, 4 for ``r``, 27 for the polynomial: 3 products
+``r**2``, ``r**4``, ``r**8`` and 12 multiply-adds, 1 to add the exponent offset, 1 for the
+scaling); floor, clamps and bit operations count 0.
 
 The bit casts have a numpy implementation (``ndarray.view``, the reference path) and a
 numba one (an LLVM ``bitcast``), registered with :func:`numba.extending.overload`.
@@ -98,18 +102,16 @@ def exp(x: Real) -> Real:
     n = np.floor(x * _LOG2E + 0.5)
     r = x - n * _LN2_HI
     r = r - n * _LN2_LO
-    q = _C12 * r + _C11
-    q = q * r + _C10
-    q = q * r + _C9
-    q = q * r + _C8
-    q = q * r + _C7
-    q = q * r + _C6
-    q = q * r + _C5
-    q = q * r + _C4
-    q = q * r + _C3
-    q = q * r + _C2
-    q = q * r + _C1
-    q = q * r + _C0
+    r2 = r * r  # Estrin's scheme: a dependency chain of 4 multiply-adds instead of 12
+    r4 = r2 * r2
+    q01, q23, q45 = _C1 * r + _C0, _C3 * r + _C2, _C5 * r + _C4
+    q67, q89, q1011 = _C7 * r + _C6, _C9 * r + _C8, _C11 * r + _C10
+    q03 = q23 * r2 + q01
+    q47 = q67 * r2 + q45
+    q811 = q1011 * r2 + q89
+    q07 = q47 * r4 + q03
+    q812 = _C12 * r4 + q811
+    q = q812 * (r4 * r4) + q07
     return q * bits_f64(f64_bits(n + _EXP_BIAS) << 52)
 
 
