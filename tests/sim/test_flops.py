@@ -29,7 +29,8 @@ def test_convention_on_known_code() -> None:
     x = np.linspace(0.1, 1.0, n)
     assert _count(lambda a, b: a * b + a / b - 1.0, x, x) == 4 * n  # 4 arithmetic ops
     assert _count(lambda a: np.maximum(np.abs(a), 0.5) * (a > 0.2), x) == 0  # free / masked
-    assert _count(exp, x) == 32 * n
+    # reduction 6, Estrin: r**2, r**4, r**8 and 12 multiply-adds (27), offset and scaling 2
+    assert _count(exp, x) == 35 * n
     # actuate: four first-order lags y + a (u - y), 3 flops each; the flush is a mask
     p, s = np.ones((L.N_PARAM, n)), np.ones((L.N_STATE, n))
     assert _count(lambda p_, s_: actuate(p_, s_, 0.5, 0.5, 0.5, 0.5), p, s) == 12 * n
