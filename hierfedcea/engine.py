@@ -15,19 +15,19 @@ from __future__ import annotations
 
 import time
 import traceback
-from collections import deque
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from logging import ERROR, WARNING
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
-from flwr.app import ArrayRecord, ConfigRecord, Message, MetricRecord
+from flwr.app import ArrayRecord, ConfigRecord, Message, MetricRecord, RecordDict
 from flwr.serverapp import Grid
 from flwr.serverapp.strategy import Strategy
 from flwr.supercore import log
 
 from hierfedcea.bundle import bundle_messages, split_reply
+from hierfedcea.inflight import PushSchedule
 from hierfedcea.results import JobRecorder, fleet_summary
 from hierfedcea.strategies.records import config_str, content_bytes, metrics_to_dict
 
@@ -126,6 +126,13 @@ def _metrics_of(reply: Message) -> dict[str, float]:
     return out
 
 
+def _size_once(content: RecordDict, sizes: dict[int, int]) -> int:
+    """``content_bytes(content)``, once per content object (``sizes`` keyed by ``id``)."""
+    if id(content) not in sizes:
+        sizes[id(content)] = content_bytes(content)
+    return sizes[id(content)]
+
+
 class MultiplexRunner:
     """Run :class:`Job` s in lockstep over one Grid.
 
@@ -148,6 +155,8 @@ class MultiplexRunner:
         Messages outstanding per node at a time (see :meth:`exchange`); 1 under Flower's
         simulation engine, which may run two messages of one node at once on different
         workers and keeps only the context that comes back last.
+    max_in_flight : int
+        Messages outstanding in all at a time (0: no cap); see :mod:`hierfedcea.inflight`.
     progress : callable, optional
         ``f(round, max_round, jobs, seconds)`` called after each round (progress display).
     bundle : bool
@@ -166,6 +175,7 @@ class MultiplexRunner:
         checkpoint_every: int = 10,
         bytes_every: int = 1,
         window: int = 1,
+        max_in_flight: int = 0,
         progress: Callable[[int, int, Sequence[Job], float], None] | None = None,
         bundle: bool = False,
     ) -> None:
@@ -181,6 +191,9 @@ class MultiplexRunner:
         if window < 1:
             raise ValueError(f"window must be >= 1. Found {window!r}")
         self.window = window
+        if max_in_flight < 0:
+            raise ValueError(f"max_in_flight must be >= 0 (0: no cap). Found {max_in_flight!r}")
+        self.max_in_flight = max_in_flight
         self.progress = progress
         self.bundle = bundle
         self._timing: dict[str, dict[str, float]] = {}
@@ -196,6 +209,9 @@ class MultiplexRunner:
         messages at once (1050 for 35 jobs of 30 facilities) only burns a core in that scan;
         and two messages of one node in flight can be run at once on two workers, each with a
         copy of the node's context, so one job's state update is lost: keep the window at 1.
+        At most :attr:`max_in_flight` messages are outstanding in all (0: no cap): the same
+        scan is over every message pushed and not yet answered, so a whole round pushed at
+        once costs (nodes x messages) per tick (:mod:`hierfedcea.inflight`).
         Replies are pulled at ``pull_interval``, less often while many are pending.
 
         Pushing sets each message's ``metadata.message_id``; a message the link refuses
@@ -206,9 +222,9 @@ class MultiplexRunner:
         dict
             ``{sent message id: reply}`` for the replies that arrived.
         """
-        queues: dict[int, deque[Message]] = {}
-        for m in messages:
-            queues.setdefault(m.metadata.dst_node_id, deque()).append(m)
+        schedule = PushSchedule(
+            messages, lambda m: m.metadata.dst_node_id, window=self.window, limit=self.max_in_flight
+        )
         pending: dict[str, int] = {}  # message id -> node id
         refused: list[int] = []
 
@@ -221,37 +237,30 @@ class MultiplexRunner:
                     pending[m.metadata.message_id] = m.metadata.dst_node_id
                 else:
                     refused.append(m.metadata.dst_node_id)
+                    schedule.release(m.metadata.dst_node_id)
 
-        def take(node: int, count: int) -> list[Message]:
-            queue = queues.get(node)
-            out: list[Message] = []
-            while queue and len(out) < count:
-                out.append(queue.popleft())
-            return out
-
-        push([m for node in queues for m in take(node, self.window)])
+        push(schedule.take())
         replies: dict[str, Message] = {}
         # an inactivity deadline: it moves on with every reply, so a long batch (a final
         # evaluation of many jobs) is waited for as long as replies keep coming
         deadline = time.monotonic() + self.round_timeout
-        while (pending or any(queues.values())) and time.monotonic() < deadline:
+        while (pending or schedule.queued) and time.monotonic() < deadline:
             if not pending:  # every outstanding message was refused: push the next ones
-                push([m for node in queues for m in take(node, self.window)])
+                push(schedule.take())
                 continue
-            refill: list[Message] = []
             for reply in self.grid.pull_messages(list(pending)):
                 deadline = time.monotonic() + self.round_timeout
                 rid = reply.metadata.reply_to_message_id
                 replies[rid] = reply
                 node = pending.pop(rid, None)
                 if node is not None:
-                    refill.extend(take(node, 1))
-            push(refill)
+                    schedule.release(node)
+            push(schedule.take())
             if pending:
                 time.sleep(min(0.5, max(self.pull_interval, 2e-4 * len(pending))))
         if refused:
             log(WARNING, "the link refused %d messages (to nodes %s)", len(refused), refused[:10])
-        missing = len(pending) + sum(len(q) for q in queues.values())
+        missing = len(pending) + schedule.queued
         if missing:
             log(
                 WARNING,
@@ -352,18 +361,20 @@ class MultiplexRunner:
         replies: list[Message],
         elapsed: float,
     ) -> None:
-        per_facility = {_facility_of(r): _metrics_of(r) for r in replies}
+        facilities = [(_facility_of(r), r) for r in replies]
+        per_facility = {fid: _metrics_of(r) for fid, r in facilities}
         sized = server_round in (1, job.num_rounds) or server_round % self.bytes_every == 0
-        node_facility = {r.metadata.src_node_id: _facility_of(r) for r in replies}
+        node_facility = {r.metadata.src_node_id: fid for fid, r in facilities}
+        sizes: dict[int, int] = {}  # id(content) -> bytes: a cluster's members share one content
         bytes_down = {
             node_facility.get(m.metadata.dst_node_id, f"node-{m.metadata.dst_node_id}"): (
-                content_bytes(m.content)
+                _size_once(m.content, sizes)
             )
             for m in sent
             if sized and m.has_content()
         }
         bytes_up = {
-            _facility_of(r): content_bytes(r.content) for r in replies if sized and r.has_content()
+            fid: content_bytes(r.content) for fid, r in facilities if sized and r.has_content()
         }
         t0 = time.perf_counter()
         try:

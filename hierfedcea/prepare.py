@@ -13,7 +13,7 @@ own (``prepare_s`` in ``run.json``).
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Sequence
 from logging import INFO
 
 from flwr.app import ConfigRecord, Message, MessageType, RecordDict
@@ -29,11 +29,15 @@ def prepare_facilities(
     num_jobs: int,
     timeout: float,
     progress: Callable[[int, int, float], None] | None = None,
+    exchange: Callable[[Sequence[Message]], Iterable[Message]] | None = None,
 ) -> tuple[float, int]:
     """Prepare every node's facility; return (seconds, facilities that answered).
 
     ``progress(done, total, seconds)`` is called once when the phase ends (a hook for a
-    progress display; the phase's messages are sent together).
+    progress display; the phase's messages are sent together).  ``exchange(messages) ->
+    replies`` sends them (e.g. :meth:`hierfedcea.engine.MultiplexRunner.exchange`, which
+    caps the messages in flight and waits while replies keep coming); default
+    ``grid.send_and_receive`` with ``timeout`` for the whole phase.
     """
     t0 = time.perf_counter()
     config = ConfigRecord({"job-index": 0, "server-round": 0, "prepare-jobs": num_jobs})
@@ -44,7 +48,10 @@ def prepare_facilities(
         for n in nodes
     ]
     log(INFO, "hierfedcea: preparing %d facilities (data, simulator)", len(nodes))
-    replies = list(grid.send_and_receive(messages, timeout=timeout))
+    if exchange is None:
+        replies = list(grid.send_and_receive(messages, timeout=timeout))
+    else:
+        replies = list(exchange(messages))
     done = sum(1 for r in replies if not r.has_error())
     seconds = time.perf_counter() - t0
     log(INFO, "hierfedcea: preparation %.1f s (%d/%d facilities)", seconds, done, len(nodes))

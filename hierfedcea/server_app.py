@@ -166,10 +166,17 @@ def run_jobs(
         checkpoint_every=cfg.engine.checkpoint_every,
         bytes_every=cfg.engine.bytes_every,
         window=cfg.engine.window,
+        max_in_flight=cfg.engine.max_in_flight,
         progress=printer,
         bundle=cfg.engine.bundle,
     )
-    prepare_s, _ = prepare_facilities(grid, nodes, len(jobs), cfg.engine.round_timeout)
+    prepare_s, _ = prepare_facilities(
+        grid,
+        nodes,
+        len(jobs),
+        cfg.engine.round_timeout,
+        exchange=lambda messages: runner.exchange(messages).values(),
+    )
     t0 = time.perf_counter()
     runner.run()
     summary = {

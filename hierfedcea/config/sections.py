@@ -301,6 +301,12 @@ class EngineConfig:
         comes back last, so two messages of one facility in flight at once lose one job's
         state update (local tier, privacy ledger). Only a grid that runs a node's messages
         one after the other (a deployed SuperNode) can use more.
+    max_in_flight : int
+        Messages outstanding in all at a time (0: no cap). Flower's simulation engine scans
+        every stored message for every node on every 0.1-s tick, so a round pushed at once
+        costs (facilities x messages) checks per tick; a cap makes it ~facilities x cap.
+        Enough to keep every worker busy through a tick: ~2 x workers x (0.1 s / seconds
+        per message + 1) (:mod:`hierfedcea.inflight`).
     bundle : bool
         With several jobs, one message per facility per round carries every job's message
         (and one reply all the jobs' replies), so Flower's per-message cost is paid once per
@@ -314,6 +320,7 @@ class EngineConfig:
     checkpoint_every: int = 10
     bytes_every: int = 10
     window: int = 1
+    max_in_flight: int = 32
     bundle: bool = True
 
     def __post_init__(self) -> None:
@@ -325,3 +332,7 @@ class EngineConfig:
         )
         require(self.bytes_every >= 1, f"bytes_every must be >= 1. Found {self.bytes_every!r}")
         require(self.window >= 1, f"window must be >= 1. Found {self.window!r}")
+        require(
+            self.max_in_flight >= 0,
+            f"max_in_flight must be >= 0 (0: no cap). Found {self.max_in_flight!r}",
+        )
