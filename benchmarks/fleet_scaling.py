@@ -224,9 +224,7 @@ def main() -> None:
                 )
                 print(_line("base", entry["base"]), flush=True)
             work = tmp / f"this-{size}"
-            entry["this"] = measure(
-                ROOT, size, args.rounds, work, extra, args.sample, args.timeout
-            )
+            entry["this"] = measure(ROOT, size, args.rounds, work, extra, args.sample, args.timeout)
             print(_line("this", entry["this"]), flush=True)
             base_s = entry.get("base", {}).get("s_per_round")
             this_s = entry["this"].get("s_per_round")

@@ -12,7 +12,7 @@ flight a tick costs N x ``limit`` checks and each message lives about one tick, 
 costs ~N^2 checks once instead of once per tick.
 
 :class:`PushSchedule` decides what to push: at most ``window`` messages outstanding per node
-(one under Flower's simulation engine, see :class:`hierfedcea.engine.MultiplexRunner`) and
+(one under Flower's simulation engine, see :class:`hierfedcea.exchange.Exchanger`) and
 at most ``limit`` in all, nodes served round-robin in the order their first message came.
 It is pure bookkeeping (no Flower import): the caller pushes what :meth:`take` returns and
 calls :meth:`release` for every message that is answered, refused or given up.
@@ -74,6 +74,10 @@ class PushSchedule(Generic[T]):
             if queue and self._outstanding[node] < self.window:
                 self._ready.append(node)  # round-robin: its next message after the others'
         return out
+
+    def remaining(self) -> list[T]:
+        """The messages not handed out yet, node by node (e.g. those never sent)."""
+        return [m for queue in self._queues.values() for m in queue]
 
     def release(self, node: int) -> None:
         """A message to ``node`` is done (answered, refused or given up): free its slot."""

@@ -21,6 +21,7 @@ import numpy as np
 from flwr.app import ArrayRecord, Context, Message, MetricRecord, RecordDict
 from numpy.typing import NDArray
 
+from hierfedcea.clients.durable import DurableState, durable_state
 from hierfedcea.clients.facility import (
     FacilityData,
     evaluate_model,
@@ -43,7 +44,7 @@ from hierfedcea.privacy.calibration import PrivacyPlan, plan_privacy
 from hierfedcea.privacy.config import PrivacyConfig
 from hierfedcea.strategies.records import arrays_to_record, record_to_arrays
 from hierfedcea.strategies.registry import initial_model
-from hierfedcea.tiers import SHARED_TIERS, Tier, TierMap, record_key
+from hierfedcea.tiers import SHARED_TIERS, Tier, TierMap, parse_record_key, record_key
 from hierfedcea.training import LocalTrainer, LocalTrainResult
 
 __all__ = ["Call", "TieredClient", "TrainRound", "local_data", "prepare_plan", "trainer_for"]
@@ -90,6 +91,39 @@ class Call:
     def tier_map(self) -> TierMap:
         """The method's tier map."""
         return tier_map_for(self.cfg)
+
+    def _config_value(self, key: str, default: Any) -> Any:
+        config = self.msg.content.config_records.get("config")
+        return config.get(key, default) if config is not None else default
+
+    def durable(self) -> DurableState | None:
+        """The facility's versioned state store for this job (None: ``context.state`` only)."""
+        name = str(self._config_value("job-name", "")) or f"job{self.job}"
+        return durable_state(
+            self.context.node_config,
+            self.cfg.output_dir,
+            self.context.run_id,
+            facility_of(self.cfg, self.index).facility_id,
+            name,
+        )
+
+    def load_state(self, *, final: bool = False) -> FacilityState:
+        """The facility's state before this round (after round ``server-round``: ``final``)."""
+        store = self.durable()
+        if store is None:
+            return load_state(self.context, self.job)
+        up_to = self.server_round if final else self.server_round - 1
+        found = store.load(up_to, str(self._config_value("run-key", "")))
+        return found if found is not None else FacilityState()
+
+    def save_state(self, fs: FacilityState) -> None:
+        """Store ``fs`` as the facility's state after this round."""
+        store = self.durable()
+        if store is None:
+            save_state(self.context, self.job, fs)
+            return
+        keep_from = int(self._config_value("checkpoint-round", 0))
+        store.save(fs, self.server_round, keep_from, str(self._config_value("run-key", "")))
 
     @property
     def proximal_mu(self) -> float:
@@ -173,8 +207,10 @@ def _initial_arrays(seed: int) -> dict[str, NDArray[np.float32]]:
 
 def _plan(cfg: RunConfig, tier_map: TierMap, num_examples: int) -> PrivacyPlan | None:
     """The facility's privacy plan; shared by every job with the same privacy settings."""
-    if method_spec(cfg.strategy.name).tier_map == "local" or cfg.privacy.mode == "none":
-        return None  # Local-Only releases nothing, so there is nothing to protect
+    local_only = method_spec(cfg.strategy.name).tier_map == "local"
+    if cfg.privacy.mode == "none" or (local_only and not cfg.privacy.clip_only):
+        return None  # Local-Only releases nothing, so there is nothing to protect (its
+        # clip-only control clips, so that every method's clip-only row is comparable)
     return _calibrated(
         cfg.privacy,
         tier_map.tiers_present,
@@ -221,6 +257,26 @@ def _attackers(num_facilities: int, fraction: float, seed: int) -> frozenset[int
     count = round(fraction * num_facilities)
     rng = np.random.default_rng([seed, 0xBAD])
     return frozenset(int(i) for i in rng.permutation(num_facilities)[:count])
+
+
+def _tier_of_key(key: str) -> str:
+    """The tier name of an exchanged record key (``"global/fc1.weight"`` -> ``"global"``)."""
+    return parse_record_key(key)[0].value
+
+
+def is_attacker(call: Call) -> bool:
+    """Whether this facility attacks in this round (``attack.*``; from ``start-round`` on)."""
+    attack = call.cfg.attack
+    return (
+        attack.kind != "none"
+        and call.server_round >= attack.start_round
+        and call.index in attackers(call.cfg)
+    )
+
+
+def attackers(cfg: RunConfig) -> frozenset[int]:
+    """Indices of the job's Byzantine facilities (drawn from the seed)."""
+    return _attackers(cfg.fleet.num_facilities, cfg.attack.fraction, cfg.seed)
 
 
 # ---------------------------------------------------------------------------- tiered
@@ -276,7 +332,7 @@ class TieredClient:
     def begin_train(self, call: Call) -> TrainRound:
         """A TRAIN message up to the local round: state, received tiers, per-round evaluation."""
         t0 = time.perf_counter()
-        fs = load_state(call.context, call.job)
+        fs = call.load_state()
         received = received_parameters(call.msg.content.array_records["arrays"])
         metrics: dict[str, float] = {}
         if call.cfg.eval.round_hours > 0:
@@ -305,7 +361,7 @@ class TieredClient:
         fs.local_steps += result.steps
         fs.rounds += 1
         fs.ledger = result.ledger
-        save_state(call.context, call.job, fs)
+        call.save_state(fs)
         arrays = self._reply_arrays(call, begun.received, new)
         metrics.update(self._train_metrics(call, local_data(call).num_train, fs, result))
         metrics["client-seconds"] = time.perf_counter() - begun.t0
@@ -314,21 +370,22 @@ class TieredClient:
     def _reply_arrays(self, call: Call, received: Arrays, new: Mapping[str, Any]) -> ArrayRecord:
         record = shared_record(new, call.tier_map)
         attack = call.cfg.attack
-        if attack.kind == "none" or call.index not in _attackers(
-            call.cfg.fleet.num_facilities, attack.fraction, call.cfg.seed
-        ):
+        if not is_attacker(call):
             return record
         keys = {record_key(call.tier_map.tier_of(n), n): n for n in received}
         sent = {k: np.asarray(received[n]) for k, n in keys.items()}
         trained = {k: v for k, v in record_to_arrays(record).items() if k in sent}
         rng = np.random.default_rng([call.cfg.seed, call.index, call.server_round])
-        return arrays_to_record(corrupt_parameters(sent, trained, attack.core(), rng))
+        return arrays_to_record(
+            corrupt_parameters(sent, trained, attack.core(), rng, tier_of=_tier_of_key)
+        )
 
     def _train_metrics(
         self, call: Call, n: int, fs: FacilityState, result: LocalTrainResult
     ) -> dict[str, float]:
+        lie = call.cfg.attack.num_examples_factor if is_attacker(call) else 1.0
         out = {
-            "num-examples": float(n),
+            "num-examples": float(n) * lie,
             "local-steps": float(fs.local_steps),
             "train-loss": float(result.mean_loss),
             "facility-index": float(call.index),
@@ -359,7 +416,7 @@ class TieredClient:
     def evaluate(self, call: Call) -> RecordDict:
         """Handle the final EVALUATE message: the deployed model over the long horizon."""
         t0 = time.perf_counter()
-        fs = load_state(call.context, call.job)
+        fs = call.load_state(final=True)
         received = received_parameters(call.msg.content.array_records["arrays"])
         data = local_data(call)
         model = self.final_model(call, fs, received)
@@ -405,6 +462,6 @@ class TieredClient:
                 ledger=fs.ledger,
             )
             fs.ledger = result.ledger
-            save_state(call.context, call.job, fs)
+            call.save_state(fs)
             model = dict(state_arrays(trainer.model))
         return model

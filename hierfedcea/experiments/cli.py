@@ -8,9 +8,12 @@ Examples::
     hierfedcea-experiments experiment=byzantine profile=full \\
         'experiments.byzantine.seeds=[0,1]'                    # any key of the configs
     hierfedcea-experiments experiment=all profile=full run=false   # re-summarise only
+    hierfedcea-experiments experiment=all profile=full run=false summarize=false  # budget only
 
 Composes ``conf/experiments.yaml`` with ``conf/experiment/<experiment>.yaml``, plans the
-jobs of the chosen profile (shared jobs once), runs the unfinished ones
+jobs of the chosen profile (shared jobs once), prints their budget
+(:mod:`hierfedcea.experiments.budget`: jobs x facilities x rounds, evaluation days), runs the
+unfinished ones
 (:func:`hierfedcea.experiments.runner.execute`: few ``flwr run`` s plus the pooled
 baselines), writes ``summary/`` (JSON + CSV) and ``report/`` (``results.md`` + PNGs) under
 ``output_dir``, and prints a JSON line last.  ``hierfedcea-report`` writes the committed
@@ -21,15 +24,23 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from hierfedcea.errors import ConfigError
-from hierfedcea.experiments.runner import RunnerOptions, execute
-from hierfedcea.experiments.spec import ExperimentSpec, Plan, plan_jobs, spec_from_mapping
+from hierfedcea.errors import ConfigError, HierFedCEAError
+from hierfedcea.experiments.budget import format_budget, plan_budget
+from hierfedcea.experiments.runner import RunnerOptions, execute, read_manifest
+from hierfedcea.experiments.spec import (
+    ExperimentSpec,
+    Plan,
+    deep_merge,
+    plan_jobs,
+    spec_from_mapping,
+)
 
 __all__ = ["ExperimentsConfig", "load_plan", "main"]
 
@@ -83,7 +94,7 @@ def load_plan(raw: Mapping[str, Any]) -> tuple[ExperimentsConfig, list[Experimen
     """
     known = {f for f in ExperimentsConfig.__dataclass_fields__}
     settings = ExperimentsConfig(**{k: v for k, v in raw.items() if k in known})
-    unknown = sorted(set(raw) - known - {"profiles", "experiments"})
+    unknown = sorted(set(raw) - known - {"profiles", "experiments", "protocols", "controls"})
     if unknown:
         raise ConfigError(f"unknown keys in conf/experiments.yaml: {unknown}")
     profiles = raw.get("profiles") or {}
@@ -92,25 +103,57 @@ def load_plan(raw: Mapping[str, Any]) -> tuple[ExperimentsConfig, list[Experimen
     experiments = raw.get("experiments") or {}
     if not experiments:
         raise ConfigError("no experiment selected (experiment=<name> or experiment=all)")
+    protocols = raw.get("protocols") or {}
+    if not isinstance(protocols, Mapping):
+        raise ConfigError(f"protocols must be a mapping of name -> overrides. Found {protocols!r}")
+    # the protocols are part of every experiment's definition; the profile's block (and the
+    # experiment's own) may change one or select some
+    common = deep_merge({"protocols": protocols} if protocols else {}, profiles[settings.profile])
     specs = [
-        spec_from_mapping(name, data, settings.profile, profiles[settings.profile])
+        spec_from_mapping(name, data, settings.profile, common)
         for name, data in experiments.items()
     ]
     return settings, specs, plan_jobs(specs)
 
 
+def _failures(manifest: Mapping[str, Any]) -> list[str]:
+    """``<job>: <status>`` for every planned job that is not done."""
+    return [
+        f"{name}: {entry.get('status')}"
+        for name, entry in (manifest.get("jobs") or {}).items()
+        if entry.get("status") != "done"
+    ]
+
+
 def run(raw: Mapping[str, Any]) -> dict[str, Any]:
-    """Everything the command does, on a composed configuration; returns the final record."""
+    """Everything the command does, on a composed configuration; returns the final record.
+
+    Its ``failures`` list the runs that failed and the jobs that are not done; the
+    summaries and the report are still written from what there is.
+    """
     settings, specs, plan = load_plan(raw)
     out = Path(settings.output_dir).expanduser().resolve()
     t0 = time.perf_counter()
+    budget = plan_budget(plan)
+    if settings.echo:
+        print(f"budget of profile {settings.profile}:\n{format_budget(budget)}", flush=True)
+    failures: list[str] = []
     if settings.run:
-        execute(plan, out, profile=settings.profile, options=settings.runner_options())
+        try:
+            manifest = execute(
+                plan, out, profile=settings.profile, options=settings.runner_options()
+            )
+        except HierFedCEAError as err:
+            failures.append(str(err))
+            manifest = read_manifest(out)
+        failures += _failures(manifest)
     record: dict[str, Any] = {
         "output_dir": str(out),
         "profile": settings.profile,
         "experiments": [s.name for s in specs],
         "jobs": len(plan.jobs),
+        "budget": budget["total"],
+        "failures": failures,
     }
     if settings.summarize:
         from hierfedcea.experiments.summarize import summarize
@@ -137,6 +180,10 @@ def main() -> None:
             raise ConfigError(f"expected a mapping config. Found {type(raw).__name__}")
         record = run({str(k): v for k, v in raw.items() if k != "hydra"})
         print(json.dumps(record), flush=True)
+        if record["failures"]:
+            for line in record["failures"]:
+                print(f"hierfedcea-experiments: {line}", file=sys.stderr)
+            raise SystemExit(1)
 
     os.environ.setdefault("HYDRA_FULL_ERROR", "1")
     _app()

@@ -26,8 +26,9 @@ See :mod:`hierfedcea.clients.protocol` for helpers that do each of these.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping
-from logging import INFO, WARNING
+from logging import ERROR, INFO, WARNING
 from pathlib import Path
+from traceback import format_exc
 from typing import Any
 
 import numpy as np
@@ -53,6 +54,7 @@ from hierfedcea.core import (
     StrategyState,
     aggregate_round,
     arrays_for,
+    skip_round,
 )
 from hierfedcea.errors import ConfigError
 from hierfedcea.strategies.records import (
@@ -75,6 +77,14 @@ ReferenceFn = Callable[
 ]
 
 _STATE_FILE = "hierfedcea-state.npz"
+
+
+def _describe_moves(moves: Iterable[Any], show: int = 6) -> str:
+    """One line for a round's cluster moves: how many, and who went where (first few)."""
+    moves = list(moves)
+    who = ", ".join(f"{m.facility} {m.source}->{m.target}" for m in moves[:show])
+    more = f", +{len(moves) - show} more" if len(moves) > show else ""
+    return f"{len(moves)} cluster move{'s' if len(moves) != 1 else ''}: {who}{more}"
 
 
 class HierFedCEA(Strategy):
@@ -187,27 +197,20 @@ class HierFedCEA(Strategy):
             fid = reply.metrics.get(FACILITY_ID)
             if isinstance(fid, str):
                 contents[fid] = msg.content
-        g_ref = None
-        if self.params.trust and self.reference is not None:
-            g_ref = np.asarray(
-                self.reference(state.global_tier, state.cluster_tiers, server_round),
-                dtype=np.float64,
-            )
-        new_state, report = aggregate_round(state, core_replies, g_ref, self.params)
+        while state.round < server_round - 1:  # rounds whose aggregation never ran here
+            state, _ = skip_round(state, f"round {state.round + 1} was not aggregated")
+        try:
+            g_ref = self._reference(state, server_round)
+            new_state, report = aggregate_round(state, core_replies, g_ref, self.params)
+        except Exception as err:  # one round's failure must not end the job: keep the state
+            log(ERROR, "round %d: aggregation failed, state kept:\n%s", server_round, format_exc())
+            new_state, report = skip_round(state, f"{type(err).__name__}: {err}")
         self.state, self._report = new_state, report
         for outcome in report.outcomes:
             if not outcome.accepted:
                 log(WARNING, "round %d: %s", server_round, outcome.reason)
-        for move in report.moves:
-            log(
-                INFO,
-                "round %d: %s moves %s -> %s (gain %.3f)",
-                server_round,
-                move.facility,
-                move.source,
-                move.target,
-                move.gain,
-            )
+        if report.moves:
+            log(INFO, "round %d: %s", server_round, _describe_moves(report.moves))
         accepted = [contents[f] for f in report.accepted if f in contents]
         metrics = self._round_metrics(report, accepted)
         return self._snapshot(), metrics
@@ -259,6 +262,20 @@ class HierFedCEA(Strategy):
             prefix, sep, rest = key.partition("/")
             named[rest if sep and prefix in tiers else key] = np.asarray(value)
         self.state = StrategyState.initial(self.tier_map, named)
+
+    def _reference(self, state: StrategyState, server_round: int) -> NDArray[np.float64] | None:
+        """g_ref of the round; NaNs (``no-reference``) if the reference itself fails."""
+        if not (self.params.trust and self.reference is not None):
+            return None
+        size = state.layout.size(Tier.GLOBAL)
+        try:
+            return np.asarray(
+                self.reference(state.global_tier, state.cluster_tiers, server_round),
+                dtype=np.float64,
+            )
+        except Exception as err:  # a poisoned model must not end the job: no trust this round
+            log(WARNING, "round %d: the trust reference failed (%s)", server_round, err)
+            return np.full(size, np.nan)
 
     def _require_state(self) -> StrategyState:
         if self.state is None:

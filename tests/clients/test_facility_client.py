@@ -9,7 +9,7 @@ import pytest
 from flwr.app import Message
 
 from hierfedcea.client_app import app as client_app
-from hierfedcea.clients.state import load_state
+from hierfedcea.clients.durable import durable_state
 from hierfedcea.config import RunConfig, to_run_config, with_overrides
 from hierfedcea.errors import ConfigError
 from hierfedcea.inprocess import InProcessGrid
@@ -68,9 +68,16 @@ def test_replies_carry_only_the_shared_tiers_and_scalar_metrics(tmp_path):
         assert "out_d.bias" not in json.dumps(
             {k: list(v.keys()) for k, v in reply.content.array_records.items()}
         )
-    # the local tier was trained and is kept in the facility's own state
-    local = {n: load_state(ctx, 0).local["out_d.bias"] for n, ctx in grid.contexts.items()}
-    assert any(abs(float(v[0])) > 0 for v in local.values())
+    # the local tier was trained and is kept in the facility's own store (never sent)
+    facilities = read_rounds(tmp_path)[-1]["facilities"]
+    assert len(facilities) == 4
+    local = {
+        fid: durable_state({}, str(tmp_path), 1, fid, "hierfedcea-full-seed0").load(3)
+        for fid in facilities
+    }
+    assert all(fs is not None and fs.rounds == 3 for fs in local.values())
+    assert any(abs(float(fs.local["out_d.bias"][0])) > 0 for fs in local.values() if fs)
+    assert not any(ctx.state.config_records for ctx in grid.contexts.values())
 
 
 def test_facility_state_counts_steps_and_privacy_is_reported_joint_first(tmp_path):
@@ -151,3 +158,38 @@ def test_fedper_never_sends_its_personal_layer(tmp_path):
     for reply in (r for r in replies if r.metadata.message_type == "train"):
         keys = set(reply.content["arrays"].keys())
         assert keys == {"global/phys.weight", "global/phys.bias", "global/err.weight"}
+
+
+def test_an_attack_on_the_cluster_tier_sends_an_honest_global_tier(tmp_path):
+    from hierfedcea.clients.algorithms import _attackers
+
+    def first_replies(attack: dict, where) -> dict[int, dict[str, np.ndarray]]:
+        """The round-1 replies' arrays by facility index."""
+        replies: dict[int, dict[str, np.ndarray]] = {}
+
+        def spy(node: int, reply: Message) -> Message:
+            if reply.metadata.message_type == "train":
+                index = int(reply.content["metrics"]["facility-index"])
+                replies[index] = record_to_arrays(reply.content["arrays"])
+            return reply
+
+        cfg = small(
+            **{"num-server-rounds": 1, "privacy.mode": "none", "eval.round-hours": 0.0},
+            **attack,
+        )
+        run_in_process(cfg, where, tamper=spy)
+        return replies
+
+    attack = {"attack.kind": "sign-flip", "attack.fraction": 0.5, "attack.tiers": "cluster"}
+    honest = first_replies({}, tmp_path / "honest")
+    flipped = first_replies(attack, tmp_path / "flipped")
+    bad = _attackers(4, 0.5, 0)
+    assert len(bad) == 2
+    assert sorted(flipped) == sorted(honest) == [0, 1, 2, 3]
+    for index, arrays in flipped.items():
+        for key, value in arrays.items():
+            same = np.array_equal(value, honest[index][key])
+            if index in bad and key.startswith("cluster/"):
+                assert not same, key
+            else:
+                assert same, key
