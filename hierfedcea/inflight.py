@@ -3,13 +3,13 @@
 Flower 1.42's simulation engine hands pushed messages to its workers on a 0.1-s tick, and
 on every tick its in-memory link (``InMemoryLinkState.get_message_ins``, called once per
 node) walks *every* stored message, checking each one's expiry and federation, for *every*
-node: a tick costs (nodes x messages stored) checks, ~5 us of CPU each on the reference
-machine.  A message stays stored from its push until the ServerApp pulls its reply, so
-pushing a whole round at once (one message per facility) costs N^2 checks on every tick of
-the round: 0.45 s of CPU per tick at 300 facilities, 5 s at 1,000, on the same process and
+node: a tick costs (nodes x messages stored) checks, ~4 us of CPU each on the (loaded)
+reference machine (docs/performance.md, "Fleet scaling").  A message stays stored from its
+push until the ServerApp pulls its reply, so pushing a whole round at once (one message per
+facility) costs N^2 checks on every tick of the round: ~0.4 s of CPU per tick at 300 facilities, ~4 s at 1,000, on the same process and
 GIL as the ServerApp and the engine's dispatch threads.  With at most ``limit`` messages in
-flight a tick costs N x ``limit`` checks and each message lives about one tick, so a round
-costs ~N^2 checks once instead of once per tick.
+flight a tick costs N x ``limit`` checks and each message lives about one tick; a node gets
+at most one message per tick, so a round needs at least N / ``limit`` ticks.
 
 :class:`PushSchedule` decides what to push: at most ``window`` messages outstanding per node
 (one under Flower's simulation engine, see :class:`hierfedcea.exchange.Exchanger`) and
