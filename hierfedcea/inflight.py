@@ -6,8 +6,9 @@ node) walks *every* stored message, checking each one's expiry and federation, f
 node: a tick costs (nodes x messages stored) checks, ~4 us of CPU each on the (loaded)
 reference machine (docs/performance.md, "Fleet scaling").  A message stays stored from its
 push until the ServerApp pulls its reply, so pushing a whole round at once (one message per
-facility) costs N^2 checks on every tick of the round: ~0.4 s of CPU per tick at 300 facilities, ~4 s at 1,000, on the same process and
-GIL as the ServerApp and the engine's dispatch threads.  With at most ``limit`` messages in
+facility) costs N^2 checks on every tick of the round: ~0.4 s of CPU per tick at 300
+facilities, ~4 s at 1,000, on the same process and GIL as the ServerApp and the engine's
+dispatch threads.  With at most ``limit`` messages in
 flight a tick costs N x ``limit`` checks and each message lives about one tick; a node gets
 at most one message per tick, so a round needs at least N / ``limit`` ticks.
 
