@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import time
 import traceback
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from logging import ERROR, WARNING
 from typing import Any, Protocol, runtime_checkable
@@ -39,7 +39,7 @@ from hierfedcea.exchange import Exchanger, ExchangeResult, Fleet, LateReply, Rou
 from hierfedcea.results import JobRecorder, fleet_summary
 from hierfedcea.strategies.records import config_str, content_bytes, metrics_to_dict
 
-__all__ = ["Checkpointable", "Job", "MultiplexRunner", "ReportingStrategy"]
+__all__ = ["Checkpointable", "Job", "MultiplexRunner", "ReportingStrategy", "merge_observed"]
 
 
 #: Metrics a facility's reply carries about the model it *received* (evaluated before training).
@@ -77,6 +77,11 @@ class Job:
     active_nodes : callable, optional
         ``f(round) -> set of node ids`` allowed to receive this job's messages that round
         (e.g. a facility that joins late); None: all nodes.
+    observations : callable, optional
+        ``f(round, kind) -> {facility id: metrics}``: what the facilities observed and kept
+        out of their replies (``kind`` ``"train"`` or ``"evaluate"``), merged into the
+        recorded per-facility metrics (:func:`merge_observed`); a simulation harness reads
+        them from the facilities' stores. None: the replies' metrics only.
     run_key : str
         Identifies the run across a resume (sent as ``run-key``: a facility's store of
         another run is not taken for this one's); "" sends none.
@@ -91,6 +96,7 @@ class Job:
     train_config: dict[str, Any] = field(default_factory=dict)
     evaluate_config: dict[str, Any] = field(default_factory=dict)
     active_nodes: Callable[[int], set[int] | None] | None = None
+    observations: Callable[[int, str], Mapping[str, Mapping[str, float]]] | None = None
     run_key: str = ""
     arrays: ArrayRecord = field(init=False)
     failed: str | None = field(default=None, init=False)
@@ -140,6 +146,28 @@ def _metrics_of(reply: Message) -> dict[str, float]:
     for record in reply.content.metric_records.values():
         out.update(metrics_to_dict(record))
     return out
+
+
+def merge_observed(
+    per_facility: Mapping[str, Mapping[str, float]],
+    observed: Mapping[str, Mapping[str, float]],
+) -> dict[str, dict[str, float]]:
+    """Per-facility metrics of the replies completed by what the facilities observed.
+
+    Only facilities that replied are kept (a facility whose reply was lost is not recorded,
+    as before); a metric in both keeps the reply's value.
+    """
+    return {fid: {**observed.get(fid, {}), **m} for fid, m in per_facility.items()}
+
+
+def _observed(job: Job, server_round: int, kind: str) -> Mapping[str, Mapping[str, float]]:
+    if job.observations is None:
+        return {}
+    try:
+        return job.observations(server_round, kind)
+    except OSError as err:  # monitoring must not end a run
+        log(WARNING, "job %s: facility observations unreadable (%s)", job.name, err)
+        return {}
 
 
 def _config_for(message: Message, job_index: int) -> tuple[bool, ConfigRecord | None]:
@@ -452,7 +480,10 @@ class MultiplexRunner:
         replies: list[Message],
         elapsed: float,
     ) -> None:
-        per_facility = {_facility_of(r): _metrics_of(r) for r in replies if not r.has_error()}
+        per_facility = merge_observed(
+            {_facility_of(r): _metrics_of(r) for r in replies if not r.has_error()},
+            _observed(job, server_round, "train"),
+        )
         sized = server_round in (1, job.num_rounds) or server_round % self.bytes_every == 0
         node_facility = {r.metadata.src_node_id: _facility_of(r) for r in replies}
         sizes: dict[int, int] = {}  # id(content) -> bytes: a cluster's members share one content
@@ -556,7 +587,10 @@ class MultiplexRunner:
             if job.name not in sent:
                 continue
             good = [r for r in replies[job.name] if not r.has_error()]
-            per_facility = {_facility_of(r): _metrics_of(r) for r in good}
+            per_facility = merge_observed(
+                {_facility_of(r): _metrics_of(r) for r in good},
+                _observed(job, job.num_rounds, "evaluate"),
+            )
             faults = self._faults(job, sent[job.name], replies[job.name])
             try:
                 aggregated = job.strategy.aggregate_evaluate(job.num_rounds, replies[job.name])

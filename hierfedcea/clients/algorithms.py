@@ -11,6 +11,7 @@ noise and accounting are identical for every method.
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -21,6 +22,7 @@ import numpy as np
 from flwr.app import ArrayRecord, Context, Message, MetricRecord, RecordDict
 from numpy.typing import NDArray
 
+from hierfedcea.clients import observations, onpolicy
 from hierfedcea.clients.durable import DurableState, durable_state
 from hierfedcea.clients.facility import (
     FacilityData,
@@ -29,25 +31,33 @@ from hierfedcea.clients.facility import (
     facility_of,
     train_generator,
 )
+from hierfedcea.clients.jobs import job_configs
 from hierfedcea.clients.protocol import (
     FACILITY_RECORD,
     facility_record,
     received_parameters,
     shared_record,
 )
+from hierfedcea.clients.run_privacy import mark_job, run_spend, stored_states
 from hierfedcea.clients.state import FacilityState, load_state, save_state
+from hierfedcea.clients.store import FacilityStore
 from hierfedcea.config import RunConfig
 from hierfedcea.core.attacks import corrupt_parameters
+from hierfedcea.errors import ConfigError
 from hierfedcea.methods import method_spec, tier_map_for
 from hierfedcea.model import PIDMLP, state_arrays
+from hierfedcea.privacy.accounting import PrivacySpend
 from hierfedcea.privacy.calibration import PrivacyPlan, plan_privacy
 from hierfedcea.privacy.config import PrivacyConfig
+from hierfedcea.privacy.ledger import PrivacyLedger
 from hierfedcea.strategies.records import arrays_to_record, record_to_arrays
 from hierfedcea.strategies.registry import initial_model
 from hierfedcea.tiers import SHARED_TIERS, Tier, TierMap, parse_record_key, record_key
 from hierfedcea.training import LocalTrainer, LocalTrainResult
 
 __all__ = ["Call", "TieredClient", "TrainRound", "local_data", "prepare_plan", "trainer_for"]
+
+_LOG = logging.getLogger(__name__)
 
 Arrays = dict[str, NDArray[Any]]
 MetricValue = int | float | list[int] | list[float]
@@ -86,6 +96,7 @@ class Call:
     job: int
     index: int
     server_round: int
+    data: FacilityData | None = None
 
     @property
     def tier_map(self) -> TierMap:
@@ -124,12 +135,36 @@ class Call:
             return
         keep_from = int(self._config_value("checkpoint-round", 0))
         store.save(fs, self.server_round, keep_from, str(self._config_value("run-key", "")))
+        mark_job(store.store, self.job)  # for the run total over jobs (stored_states)
+
+    def job_states(self) -> dict[int, FacilityState]:
+        """The facility's newest state of every job of the run, by job index."""
+        store = self.durable()
+        if store is None:
+            jobs = job_configs(dict(self.context.run_config))
+            return {j: load_state(self.context, j) for j in range(len(jobs))}
+        run_key = str(self._config_value("run-key", ""))
+        return stored_states(store.store.base, store.store.facility_id, run_key)
 
     @property
     def proximal_mu(self) -> float:
         """Mu as sent by the server (FedProx protocol); 0 if absent."""
         config = self.msg.content.config_records.get("config")
         return float(config.get("proximal-mu", 0.0)) if config is not None else 0.0  # type: ignore[arg-type]
+
+    @property
+    def store(self) -> FacilityStore:
+        """The facility's own store for this job (decision 1: ``<base>/<facility>/<job>``)."""
+        config = self.msg.content.config_records.get("config")
+        name = config.get("job-name") if config is not None else None
+        base = observations.facility_store_base(
+            self.context.node_config, self.cfg.output_dir, self.context.run_id
+        )
+        return FacilityStore(
+            base,
+            facility_of(self.cfg, self.index).facility_id,
+            observations.job_directory(str(name) if name else None, self.job),
+        )
 
 
 def data_days(call: Call) -> float | None:
@@ -141,7 +176,16 @@ def data_days(call: Call) -> float | None:
 
 
 def local_data(call: Call) -> FacilityData:
-    """The facility's local dataset for this round."""
+    """The facility's local dataset for this round.
+
+    Logged data: its history window.  On-policy data (``testbed.data``): the window this
+    round's collection made (:meth:`TieredClient.round_data`), else the stored one.
+    """
+    if call.data is not None:
+        return call.data
+    if call.cfg.testbed.data == "on-policy":
+        window = onpolicy.load_window(call.store, call.cfg, call.index, data_days(call))
+        return onpolicy.window_data(window, call.cfg.testbed.features)
     return facility_data(call.cfg, call.index, data_days(call))
 
 
@@ -150,24 +194,30 @@ def planning_examples(call: Call) -> int:
 
     Its sampling rate q = B / n only falls as its data grows, so noise calibrated at the
     first round's q is conservative for every later round (the ledger records the real q).
+    On-policy data: the logged days the window starts from (each later window holds
+    ``window-days`` days of about the same number of samples; the ledger records each q).
     """
     return _planning_examples(call.cfg, call.index)
 
 
 def _planning_examples(cfg: RunConfig, index: int) -> int:
     cs = cfg.coldstart
-    if index == cs.facility:
-        return facility_data(cfg, index, min(cs.days_per_round, cfg.fleet.data_days)).num_train
-    return facility_data(cfg, index).num_train
+    days = min(cs.days_per_round, cfg.fleet.data_days) if index == cs.facility else None
+    if cfg.testbed.data == "on-policy":
+        return len(onpolicy.seed_window(cfg, index, days))
+    return facility_data(cfg, index, days).num_train
 
 
-def prepare_plan(cfg: RunConfig, index: int) -> None:
+def prepare_plan(cfg: RunConfig, index: int, steps: int | None = None) -> None:
     """Calibrate (and memoise in this process) the privacy plan facility ``index`` trains with.
 
     The run's preparation phase calls it so that round 1 does not wait for the noise
-    calibration (dp-accounting; seconds per privacy setting and worker).
+    calibration (dp-accounting; seconds per privacy setting and worker).  ``steps``: the
+    private steps a round of the job's method takes (:meth:`TieredClient.private_steps`;
+    default E).
     """
-    _plan(cfg, tier_map_for(cfg), _planning_examples(cfg, index))
+    steps = cfg.training.local_steps if steps is None else steps
+    _plan(cfg, tier_map_for(cfg), _planning_examples(cfg, index), steps)
 
 
 @dataclass
@@ -205,8 +255,8 @@ def _initial_arrays(seed: int) -> dict[str, NDArray[np.float32]]:
     return state_arrays(initial_model(cfg))
 
 
-def _plan(cfg: RunConfig, tier_map: TierMap, num_examples: int) -> PrivacyPlan | None:
-    """The facility's privacy plan; shared by every job with the same privacy settings."""
+def _plan(cfg: RunConfig, tier_map: TierMap, num_examples: int, steps: int) -> PrivacyPlan | None:
+    """The facility's privacy plan for ``steps`` private steps a round (shared across jobs)."""
     local_only = method_spec(cfg.strategy.name).tier_map == "local"
     if cfg.privacy.mode == "none" or (local_only and not cfg.privacy.clip_only):
         return None  # Local-Only releases nothing, so there is nothing to protect (its
@@ -217,7 +267,7 @@ def _plan(cfg: RunConfig, tier_map: TierMap, num_examples: int) -> PrivacyPlan |
         cfg.num_server_rounds,
         num_examples,
         cfg.training.batch_size,
-        cfg.training.local_steps,
+        steps,
         cfg.fleet.num_facilities,
     )
 
@@ -299,9 +349,17 @@ class TieredClient:
         full.update(received)
         return full
 
+    def private_steps(self, cfg: RunConfig) -> int:
+        """Private (DP-SGD) steps a local round takes: E."""
+        return cfg.training.local_steps
+
+    def plan(self, call: Call) -> PrivacyPlan | None:
+        """The job's privacy plan, calibrated for the steps this method really takes."""
+        return _plan(call.cfg, call.tier_map, planning_examples(call), self.private_steps(call.cfg))
+
     def trainer(self, call: Call) -> LocalTrainer:
         """The cached trainer for this job's settings."""
-        plan = _plan(call.cfg, call.tier_map, planning_examples(call))
+        plan = self.plan(call)
         t = call.cfg.training
         return trainer_for(call.tier_map, plan, t.batch_size, t.lr, call.proximal_mu)
 
@@ -321,6 +379,50 @@ class TieredClient:
         )
         return result, {}
 
+    def round_data(self, call: Call, fs: FacilityState, deployed: Arrays | None) -> FacilityData:
+        """The round's training data; on-policy data first operate ``deployed`` for a day."""
+        if call.cfg.testbed.data == "on-policy":
+            if deployed is None:
+                raise ConfigError("on-policy data need the deployed model")
+            window = onpolicy.collect(
+                call.store,
+                call.cfg,
+                call.index,
+                call.server_round,
+                deployed,
+                fresh=fs.rounds == 0,
+                history_days=data_days(call),
+            )
+            call.data = onpolicy.window_data(window, call.cfg.testbed.features)
+        return local_data(call)
+
+    def handoff(self, call: Call, fs: FacilityState, received: Arrays) -> None:
+        """Re-fit the local tier to a new cluster's model (``cluster-moved``, smoothed rule).
+
+        ``aggregation.handoff-steps`` local steps from the received shared tiers, through the
+        same (DP) trainer and ledger as a round; only the local tier is kept.
+        """
+        steps = call.cfg.strategy.handoff_steps
+        config = call.msg.content.config_records.get("config")
+        if steps == 0 or config is None or int(config.get("cluster-moved", 0)) != 1:  # type: ignore[arg-type]
+            return
+        data = local_data(call)
+        trainer = self.trainer(call)
+        trainer.load(self._full(call, fs, received))
+        result = trainer.train(
+            data.X_train,
+            data.Y_train,
+            steps=steps,
+            prox_ref=received or None,
+            generator=train_generator(call.cfg, call.index, call.server_round, stream=3),
+            ledger=fs.ledger,
+            server_round=call.server_round,
+        )
+        new = state_arrays(trainer.model)
+        fs.local = {n: new[n] for n in call.tier_map.names(Tier.LOCAL)}
+        fs.local_steps += result.steps
+        fs.ledger = result.ledger
+
     def train(self, call: Call) -> RecordDict:
         """Handle a TRAIN message."""
         begun = self.begin_train(call)
@@ -334,6 +436,12 @@ class TieredClient:
         t0 = time.perf_counter()
         fs = call.load_state()
         received = received_parameters(call.msg.content.array_records["arrays"])
+        self.handoff(call, fs, received)
+        # on-policy days run the received tiers with the facility's own (DP-trained) local
+        # tier: a deployment step that is no DP release (Per-FedAvg's plain adaptation step)
+        # would make the logged states depend on the data beyond what the ledger counts
+        operated = self._full(call, fs, received) if call.cfg.testbed.data == "on-policy" else None
+        self.round_data(call, fs, operated)  # sets call.data: the round's window
         metrics: dict[str, float] = {}
         if call.cfg.eval.round_hours > 0:
             deployed = self.deployed(call, fs, received)
@@ -354,8 +462,16 @@ class TieredClient:
         result: LocalTrainResult,
         new: Mapping[str, NDArray[Any]],
         extra_records: Mapping[str, ArrayRecord] | None = None,
+        elapsed: float | None = None,
     ) -> RecordDict:
-        """A TRAIN message after the local round: keep the local tier and ledger, reply."""
+        """A TRAIN message after the local round: keep the local tier and ledger, reply.
+
+        ``elapsed`` (s): the job's time before this call when its local round ran batched
+        with other jobs (``client-seconds`` is then that plus this call's time); None: the
+        time since :meth:`begin_train`.  Like every monitoring metric, it goes to the
+        facility's store and leaves only with ``privacy.send-metrics=true``.
+        """
+        t1 = time.perf_counter()
         call, fs, metrics = begun.call, begun.fs, begun.metrics
         fs.local = {n: np.asarray(new[n]) for n in call.tier_map.names(Tier.LOCAL)}
         fs.local_steps += result.steps
@@ -364,8 +480,37 @@ class TieredClient:
         call.save_state(fs)
         arrays = self._reply_arrays(call, begun.received, new)
         metrics.update(self._train_metrics(call, local_data(call).num_train, fs, result))
-        metrics["client-seconds"] = time.perf_counter() - begun.t0
-        return self._content(call, arrays, metrics, extra_records)
+        metrics["client-seconds"] = (
+            time.perf_counter() - begun.t0
+            if elapsed is None
+            else elapsed + time.perf_counter() - t1
+        )
+        return self._content(call, arrays, self._outgoing(call, "train", metrics), extra_records)
+
+    def _outgoing(self, call: Call, kind: str, metrics: Mapping[str, float]) -> dict[str, float]:
+        """Write every metric to the facility's store; return the ones the reply may carry.
+
+        By default only :func:`~hierfedcea.clients.observations.public_metrics` leave the
+        facility; ``privacy.send-metrics=true`` sends all of them (outside the guarantee).
+        """
+        try:
+            observations.record(call.store, kind, call.server_round, metrics)
+        except OSError as err:  # monitoring must not stop a facility's round
+            _LOG.warning("facility %d: observations not written (%s)", call.index, err)
+        if call.cfg.privacy.send_metrics:
+            return dict(metrics)
+        return observations.public_metrics(metrics)
+
+    def _privacy_metrics(
+        self, call: Call, ledger: PrivacyLedger | None, spend: PrivacySpend | None
+    ) -> dict[str, float]:
+        """``privacy.*``: the epsilons (joint first), missed rounds counted, the noise's origin."""
+        if ledger is None or spend is None:
+            return {}
+        out = {f"privacy.{k}": float(v) for k, v in spend.as_metrics().items()}
+        out["privacy.missed-rounds"] = float(ledger.missed_rounds)
+        out["privacy.reproducible-noise"] = float(call.cfg.privacy.reproducible_noise)
+        return out
 
     def _reply_arrays(self, call: Call, received: Arrays, new: Mapping[str, Any]) -> ArrayRecord:
         record = shared_record(new, call.tier_map)
@@ -390,8 +535,7 @@ class TieredClient:
             "train-loss": float(result.mean_loss),
             "facility-index": float(call.index),
         }
-        if result.spend is not None:
-            out.update({f"privacy.{k}": float(v) for k, v in result.spend.as_metrics().items()})
+        out.update(self._privacy_metrics(call, result.ledger, result.spend))
         return out
 
     def _content(
@@ -417,6 +561,10 @@ class TieredClient:
         """Handle the final EVALUATE message: the deployed model over the long horizon."""
         t0 = time.perf_counter()
         fs = call.load_state(final=True)
+        plan = self.plan(call)
+        if fs.ledger is not None and plan is not None:  # a lost last round is counted too
+            fs.ledger = plan.close_gaps(fs.ledger, through_round=call.server_round)
+            call.save_state(fs)
         received = received_parameters(call.msg.content.array_records["arrays"])
         data = local_data(call)
         model = self.final_model(call, fs, received)
@@ -430,26 +578,27 @@ class TieredClient:
         )
         metrics["num-examples"] = float(data.num_train)
         metrics["local-steps"] = float(fs.local_steps)
-        metrics["client-seconds"] = time.perf_counter() - t0
         if fs.ledger is not None:
-            from hierfedcea.privacy.accounting import account
-
-            spend = account(fs.ledger, delta=call.cfg.privacy.delta)
-            metrics.update({f"privacy.{k}": float(v) for k, v in spend.as_metrics().items()})
+            spend = plan.spend(fs.ledger) if plan is not None else None
+            metrics.update(self._privacy_metrics(call, fs.ledger, spend))
+            metrics.update(
+                run_spend(call.job_states(), job_configs(dict(call.context.run_config)), call.job)
+            )
+        metrics["client-seconds"] = time.perf_counter() - t0
+        facility = facility_of(call.cfg, call.index)
         return RecordDict(
             {
-                "metrics": MetricRecord(dict[str, MetricValue](metrics)),
-                FACILITY_RECORD: facility_record(
-                    facility_of(call.cfg, call.index).facility_id,
-                    facility_of(call.cfg, call.index).crop_family,
+                "metrics": MetricRecord(
+                    dict[str, MetricValue](self._outgoing(call, "evaluate", metrics))
                 ),
+                FACILITY_RECORD: facility_record(facility.facility_id, facility.crop_family),
             }
         )
 
     def final_model(self, call: Call, fs: FacilityState, received: Arrays) -> Arrays:
         """The model evaluated at the end (the deployed one; personalised if configured)."""
         model = self.deployed(call, fs, received)
-        plan = _plan(call.cfg, call.tier_map, planning_examples(call))
+        plan = self.plan(call)
         if plan is not None and plan.mode == "sample" and plan.config.local_tier == "after_release":
             data = local_data(call)
             trainer = self.trainer(call)

@@ -100,6 +100,8 @@ class RoundReport:
         Reassignments applied by refinement.
     similarity : SimilarityMatrix or None
         The refinement's similarity matrix, when it ran.
+    flip_backs : tuple of Move
+        The moves that return a facility to the cluster it last left.
     norm_bounds : mapping of str to float
         The round's update-norm bound per tier (``"global"``, ``"cluster"``; absent when no
         bound applied).
@@ -116,6 +118,7 @@ class RoundReport:
     refined: bool = False
     moves: tuple[Move, ...] = ()
     similarity: SimilarityMatrix | None = None
+    flip_backs: tuple[Move, ...] = ()
     norm_bounds: Mapping[str, float] = field(default_factory=dict)
     error: str = ""
 
@@ -158,6 +161,7 @@ class RoundReport:
             "clusters_created": list(self.clusters_created),
             "refined": self.refined,
             "moves": [asdict(m) for m in self.moves],
+            "flip_backs": [asdict(m) for m in self.flip_backs],
             "norm_bounds": dict(self.norm_bounds),
             "error": self.error,
             "similarity": None

@@ -150,7 +150,10 @@ def test_pooled_evaluation_is_the_federated_final_evaluation(tmp_path, one_torch
     cfg = small(strategy="centralized")
     arrays, _ = train_centralized(cfg)
     final = read_final(run_pooled(cfg, output_dir=tmp_path, echo=False))
-    fed = with_overrides(cfg, {"strategy": "fedavg", "privacy.mode": "none"})
+    # send-metrics: the evaluation in the reply itself (by default it stays at the facility)
+    fed = with_overrides(
+        cfg, {"strategy": "fedavg", "privacy.mode": "none", "privacy.send-metrics": True}
+    )
     grid = InProcessGrid(client_app, 3, run_config=to_run_config(fed))
     content = RecordDict(
         {
@@ -178,13 +181,16 @@ def test_pooled_evaluation_is_the_federated_final_evaluation(tmp_path, one_torch
     assert untrained["rmse_vpd_kpa"] != pytest.approx(pooled_f01["rmse_vpd_kpa"], rel=1e-6)
 
 
-CLIP_ONLY = {"privacy.noise-global": 0.0, "privacy.noise-cluster": 0.0, "privacy.noise-local": 0.0}
+#: The clip-only control as conf/experiments.yaml defines it (the privacy config's mode).
+CLIP_ONLY = {"privacy.mode": "clip-only"}
+ZERO_NOISE = {"privacy.noise-global": 0.0, "privacy.noise-cluster": 0.0, "privacy.noise-local": 0.0}
 
 
-def test_clip_only_is_zero_noise_dp_sgd():
+def test_clip_only_is_the_mode_or_zero_noise_dp_sgd():
     assert not pooled.is_clip_only(RunConfig().privacy)  # calibrated noise: DP
     assert pooled.is_clip_only(small(**CLIP_ONLY).privacy)
-    assert not pooled.is_clip_only(small(**CLIP_ONLY, **{"privacy.mode": "none"}).privacy)
+    assert pooled.is_clip_only(small(**ZERO_NOISE).privacy)  # DP-SGD with every z_t = 0
+    assert not pooled.is_clip_only(small(**ZERO_NOISE, **{"privacy.mode": "none"}).privacy)
     assert not pooled.is_clip_only(small(**{"privacy.noise-global": 0.0}).privacy)
 
 
@@ -216,9 +222,10 @@ def test_local_only_clips_in_its_clip_only_control():
 
     for strategy in ("local", "fedavg", "hierfedcea"):
         cfg = small(strategy=strategy, **CLIP_ONLY)
-        plan = _plan(cfg, tier_map_for(cfg), 1000)
+        plan = _plan(cfg, tier_map_for(cfg), 1000, cfg.training.local_steps)
         assert plan is not None, strategy
         assert plan.noise is not None, strategy
         assert set(plan.noise.noise_multipliers) == {0.0}, strategy
         assert set(plan.noise.clip_norms) == {1.0}, strategy
-    assert _plan(small(strategy="local"), tier_map_for(small(strategy="local")), 1000) is None
+    local = small(strategy="local")
+    assert _plan(local, tier_map_for(local), 1000, local.training.local_steps) is None

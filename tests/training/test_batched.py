@@ -51,12 +51,19 @@ def _sample_plan(local_tier: str = "noised", n: int = 600) -> object:
         noise_global=0.9,
         noise_cluster=1.3,
         noise_local=0.6,
+        reproducible_noise=True,  # seeded sources: the batched and one-job rounds compared
     )
     return plan_privacy(cfg, PAPER_TIER_MAP, rounds=10, num_examples=n, batch_size=32)
 
 
 def _facility_plan() -> object:
-    cfg = PrivacyConfig(mode="facility", noise_global=0.4, noise_cluster=0.7, clip_global=0.05)
+    cfg = PrivacyConfig(
+        mode="facility",
+        noise_global=0.4,
+        noise_cluster=0.7,
+        clip_global=0.05,
+        reproducible_noise=True,
+    )
     return plan_privacy(cfg, PAPER_TIER_MAP, rounds=10, num_facilities=30)
 
 
