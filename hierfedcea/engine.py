@@ -191,6 +191,13 @@ def _config_for(message: Message, job_index: int) -> tuple[bool, ConfigRecord | 
     return True, content.config_records.get("config")
 
 
+def _size_once(content: RecordDict, sizes: dict[int, int]) -> int:
+    """``content_bytes(content)``, once per content object (``sizes`` keyed by ``id``)."""
+    if id(content) not in sizes:
+        sizes[id(content)] = content_bytes(content)
+    return sizes[id(content)]
+
+
 class MultiplexRunner:
     """Run :class:`Job` s in lockstep over one Grid.
 
@@ -479,9 +486,10 @@ class MultiplexRunner:
         )
         sized = server_round in (1, job.num_rounds) or server_round % self.bytes_every == 0
         node_facility = {r.metadata.src_node_id: _facility_of(r) for r in replies}
+        sizes: dict[int, int] = {}  # id(content) -> bytes: a cluster's members share one content
         bytes_down = {
             node_facility.get(m.metadata.dst_node_id, f"node-{m.metadata.dst_node_id}"): (
-                content_bytes(m.content)
+                _size_once(m.content, sizes)
             )
             for m in sent
             if sized and m.has_content()

@@ -1,8 +1,9 @@
 """Sending a round's messages and collecting replies without letting one facility stall it.
 
-:class:`Exchanger` pushes messages in a window per node and pulls replies until every one is
-in or none has come for a timeout (an *inactivity* timeout, so a long batch is waited for as
-long as replies keep coming).  It remembers, for the whole run:
+:class:`Exchanger` pushes messages in a window per node, at most ``max_in_flight`` in all
+(:mod:`hierfedcea.inflight`), and pulls replies until every one is in or none has come for a
+timeout (an *inactivity* timeout, so a long batch is waited for as long as replies keep
+coming).  It remembers, for the whole run:
 
 * which nodes have replied at least once (*warm*): while a node that has never replied is
   pending, the wait is ``first_reply_timeout`` instead of ``round_timeout``, because its
@@ -26,7 +27,6 @@ wait forever.
 from __future__ import annotations
 
 import time
-from collections import deque
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from logging import INFO, WARNING
@@ -36,6 +36,7 @@ from flwr.serverapp import Grid
 from flwr.supercore import log
 from flwr.supercore.run import Run
 
+from hierfedcea.inflight import PushSchedule
 from hierfedcea.strategies.records import FACILITY_RECORD, config_str
 
 __all__ = ["ExchangeResult", "Exchanger", "Fleet", "LateReply", "RoundGrid", "facility_of_reply"]
@@ -92,6 +93,9 @@ class Exchanger:
         Seconds between polls.
     window : int
         Messages outstanding per node at a time.
+    max_in_flight : int
+        Messages outstanding in all at a time (0: no cap): Flower's simulation engine scans
+        every stored message for every node on every tick (:mod:`hierfedcea.inflight`).
     """
 
     def __init__(
@@ -103,15 +107,19 @@ class Exchanger:
         drain_timeout: float = 60.0,
         pull_interval: float = 0.01,
         window: int = 1,
+        max_in_flight: int = 0,
     ) -> None:
         if window < 1:
             raise ValueError(f"window must be >= 1. Found {window!r}")
+        if max_in_flight < 0:
+            raise ValueError(f"max_in_flight must be >= 0 (0: no cap). Found {max_in_flight!r}")
         self.grid = grid
         self.round_timeout = round_timeout
         self.first_reply_timeout = first_reply_timeout
         self.drain_timeout = drain_timeout
         self.pull_interval = pull_interval
         self.window = window
+        self.max_in_flight = max_in_flight
         self.warm: set[int] = set()
         self.tried: set[int] = set()  # nodes that used up their cold-start allowance
         self.stale: dict[str, Message] = {}
@@ -143,9 +151,9 @@ class Exchanger:
         the end become stale (see :meth:`drain`).  ``progress(received, expected)`` is
         called after every poll (a progress display).
         """
-        queues: dict[int, deque[Message]] = {}
-        for m in messages:
-            queues.setdefault(m.metadata.dst_node_id, deque()).append(m)
+        schedule = PushSchedule(
+            messages, lambda m: m.metadata.dst_node_id, window=self.window, limit=self.max_in_flight
+        )
         pending: dict[str, Message] = {}
         result = ExchangeResult()
 
@@ -158,24 +166,17 @@ class Exchanger:
                     pending[m.metadata.message_id] = m
                 else:
                     result.refused.append(m)
+                    schedule.release(m.metadata.dst_node_id)
 
-        def take(node: int, count: int) -> list[Message]:
-            queue = queues.get(node)
-            out: list[Message] = []
-            while queue and len(out) < count:
-                out.append(queue.popleft())
-            return out
-
-        push([m for node in queues for m in take(node, self.window)])
+        push(schedule.take())
         last = time.monotonic()
-        while pending or any(queues.values()):
+        while pending or schedule.queued:
             if not pending:  # every outstanding message was refused: push the next ones
-                push([m for node in queues for m in take(node, self.window)])
+                push(schedule.take())
                 continue
             nodes = {m.metadata.dst_node_id for m in pending.values()}
             if time.monotonic() - last >= self._timeout(nodes):
                 break
-            refill: list[Message] = []
             for reply in self.grid.pull_messages(list(pending)):
                 last = time.monotonic()
                 rid = reply.metadata.reply_to_message_id
@@ -185,8 +186,8 @@ class Exchanger:
                 result.replies[rid] = reply
                 if not reply.has_error():
                     self._note(reply)
-                refill.extend(take(sent.metadata.dst_node_id, 1))
-            push(refill)
+                schedule.release(sent.metadata.dst_node_id)
+            push(schedule.take())
             if progress is not None:
                 progress(len(result.replies), len(messages))
             if pending:
@@ -200,7 +201,7 @@ class Exchanger:
                 nodes_refused[:10],
             )
         result.timed_out = list(pending.values())
-        never_sent = [m for q in queues.values() for m in q]
+        never_sent = schedule.remaining()
         self.stale.update(pending)
         self.tried.update(m.metadata.dst_node_id for m in result.timed_out)
         if result.timed_out or never_sent:

@@ -174,6 +174,7 @@ def run_jobs(
         drain_timeout=e.drain_timeout,
         pull_interval=e.pull_interval,
         window=e.window,
+        max_in_flight=e.max_in_flight,
     )
     identities = (
         identify_nodes(exchanger, nodes) if any(c.coldstart.facility >= 0 for c in jobs_cfg) else {}
