@@ -37,7 +37,18 @@ from hierfedcea.config import toml_scalar
 from hierfedcea.console import relay
 from hierfedcea.errors import ConfigError, HierFedCEAError
 from hierfedcea.flwr_cli import check_flwr_run, list_runs, run_failures, wait_finished
-from hierfedcea.processes import TAG_VARIABLE, end_processes, end_tagged, new_tag, tagged_processes
+from hierfedcea.processes import (
+    TAG_VARIABLE,
+    command_of,
+    descendants,
+    end_processes,
+    end_tagged,
+    new_tag,
+    tagged_processes,
+)
+
+#: The processes that run a ServerApp (Flower 1.42's simulation runs it in-process).
+_SERVER_APP_COMMANDS = frozenset({"flwr-simulation", "flwr-serverapp"})
 
 __all__ = [
     "LocalSuperLink",
@@ -185,10 +196,18 @@ class LocalSuperLink:
         """
         if self.process is not None and self.process.poll() is None:
             pgid = self.process.pid
-            # first what runs the app (the simulation, Ray, the SuperExec): given SIGTERM,
-            # a simulation waits for its ServerApp to finish the run (seconds to hours);
-            # everything it writes is crash-safe and resumable, so it gets 1 s
-            end_processes([p for p in tagged_processes(self.tag) if p != pgid], grace=1.0)
+            # first what runs the app: given SIGTERM, a simulation waits for its ServerApp
+            # to finish the run (seconds to hours), and everything the run writes is
+            # crash-safe and resumable. The ServerApp's process goes at once (SIGKILL), so
+            # that it cannot record a round whose workers died under it as done; then the
+            # rest (Ray, the SuperExec) with 1 s of grace
+            tagged = tagged_processes(self.tag)
+            app = [p for p in dict.fromkeys([*tagged, *descendants([pgid, *tagged])]) if p != pgid]
+            for pid in app:
+                if any(Path(a).name in _SERVER_APP_COMMANDS for a in command_of(pid)[:2]):
+                    with contextlib.suppress(ProcessLookupError, PermissionError):
+                        os.kill(pid, signal.SIGKILL)
+            end_processes(app, grace=1.0)
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(pgid, signal.SIGTERM)
             try:

@@ -20,7 +20,15 @@ import uuid
 from collections.abc import Iterable
 from pathlib import Path
 
-__all__ = ["TAG_VARIABLE", "end_processes", "end_tagged", "new_tag", "tagged_processes"]
+__all__ = [
+    "TAG_VARIABLE",
+    "command_of",
+    "descendants",
+    "end_processes",
+    "end_tagged",
+    "new_tag",
+    "tagged_processes",
+]
 
 #: Environment variable holding a launch's tag.
 TAG_VARIABLE = "HIERFEDCEA_LAUNCH_TAG"
@@ -46,6 +54,41 @@ def tagged_processes(tag: str) -> list[int]:
         if needle in environ.split(b"\0"):
             found.append(int(entry.name))
     return found
+
+
+def descendants(roots: Iterable[int]) -> list[int]:
+    """Every living descendant of ``roots`` (by parent pid, read from ``/proc``).
+
+    Ray's dashboard and runtime-env agents start with an environment of their own (without
+    the launch tag) and outlive their raylet: they are found as descendants, before anything
+    is killed.
+    """
+    children: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, IndexError, ValueError):
+            continue
+        children.setdefault(ppid, []).append(int(entry.name))
+    found: list[int] = []
+    stack = list(roots)
+    while stack:
+        for child in children.get(stack.pop(), []):
+            if child not in found:
+                found.append(child)
+                stack.append(child)
+    return found
+
+
+def command_of(pid: int) -> list[str]:
+    """The command line of ``pid`` (empty if it is gone or not ours to read)."""
+    try:
+        raw = (Path("/proc") / str(pid) / "cmdline").read_bytes()
+    except OSError:
+        return []
+    return [part.decode(errors="replace") for part in raw.split(b"\0") if part]
 
 
 def _alive(pid: int) -> bool:
@@ -79,7 +122,12 @@ def end_processes(pids: Iterable[int], grace: float = 5.0) -> list[int]:
 
 
 def end_tagged(tag: str, grace: float = 5.0) -> list[int]:
-    """End every process carrying ``tag`` (see the module docstring); return their pids."""
-    pids = tagged_processes(tag)
+    """End every process carrying ``tag`` and their descendants; return their pids.
+
+    The descendants are listed before anything is killed: Ray's agents carry no tag and would
+    otherwise be orphaned when their raylet dies (:func:`descendants`).
+    """
+    tagged = tagged_processes(tag)
+    pids = list(dict.fromkeys([*tagged, *descendants(tagged)]))
     end_processes(pids, grace)
     return pids
