@@ -6,9 +6,9 @@ The launcher (:mod:`hierfedcea.console`) turns them into a progress bar when *it
 a terminal; the formats below are what it recognises.
 
 * after each round: ``round   12/100 | 1.62 s | ETA 2m30s | <job>: RMSE_VPD ...``; the ETA
-  comes from the steady rounds (not the first, which prepares the facilities);
+  comes from the steady rounds (not the first, which still warms the workers up);
 * inside a long exchange (at most one line per :attr:`ReplyProgress.every` seconds, none for
-  a short one): ``preparing 30 facilities: 12/30 (1m05s)`` in the run's first round,
+  a short one): ``preparing 30 facilities: 12/30 (1m05s)`` before round 1 (the preparation phase),
   ``final evaluation: 12/30 facilities (45s)`` at the end, ``round 37: 12/30 replies (20s)``
   otherwise; with several jobs the counts are replies of all jobs.
 """
