@@ -7,7 +7,13 @@ What is worth keeping on disk goes under one directory per machine:
 
 ``numba/``
     the compiled simulator kernel (numba's ``$NUMBA_CACHE_DIR``, which the deployment sets
-    per node; see :mod:`hierfedcea.sim._jit`).
+    per node; see :mod:`hierfedcea.sim._jit`);
+``datasets/``
+    facilities' generated datasets (:mod:`hierfedcea.clients.datacache`);
+``oracle/``
+    the tuned oracle's multipliers (:mod:`hierfedcea.sim.tuning`);
+``facility-store/``
+    the facility stores of runs without an output directory (:mod:`hierfedcea.clients.store`).
 
 (A facility's dataset and privacy plan are memoised in memory; the warm ClientApp executor
 of a deployment, :mod:`hierfedcea.deploy.warm`, keeps them from one message to the next.)

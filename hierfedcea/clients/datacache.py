@@ -27,6 +27,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from hierfedcea.caches import node_cache_dir
+
 __all__ = ["CACHE_VERSION", "cached_arrays", "data_cache_dir"]
 
 
@@ -40,23 +42,17 @@ CACHE_VERSION = 2
 def _sim_digest() -> str:
     """SHA-256 of :data:`CACHE_VERSION` and every module of :mod:`hierfedcea.sim`."""
     import hierfedcea.sim as sim
+    from hierfedcea.sim._jit import modules_digest
 
-    h = hashlib.sha256()
-    h.update(f"datasets-v{CACHE_VERSION}".encode())
-    for path in sorted(Path(sim.__file__).parent.glob("*.py")):
-        h.update(path.name.encode())
-        h.update(path.read_bytes())
-    return h.hexdigest()
+    names = sorted(p.stem for p in Path(sim.__file__).parent.glob("*.py"))
+    return modules_digest(names, salt=f"datasets-v{CACHE_VERSION}")
 
 
 def data_cache_dir() -> Path:
     """The dataset cache directory of this simulator version on this machine."""
-    base = os.environ.get("HIERFEDCEA_DATA_CACHE") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
-        "hierfedcea",
-        "datasets",
-    )
-    return Path(base) / f"sim-v{CACHE_VERSION}-{_sim_digest()[:16]}"
+    given = os.environ.get("HIERFEDCEA_DATA_CACHE")
+    base = Path(given) if given else node_cache_dir() / "datasets"
+    return base / f"sim-v{CACHE_VERSION}-{_sim_digest()[:16]}"
 
 
 def cached_arrays(

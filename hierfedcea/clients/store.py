@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from hierfedcea.caches import node_cache_dir
 from hierfedcea.errors import ConfigError
 from hierfedcea.results import atomic_write_json
 
@@ -74,8 +75,7 @@ def store_base(
         return Path(str(given)).expanduser().resolve()
     if output_dir:
         return Path(output_dir).expanduser().resolve() / "facility-store"
-    cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
-    return cache / "hierfedcea" / "facility-store" / f"run-{int(run_id)}"
+    return node_cache_dir() / "facility-store" / f"run-{int(run_id)}"
 
 
 @dataclass(frozen=True)

@@ -26,13 +26,23 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, TypeVar
 
 from numba.extending import register_jitable
 
-__all__ = ["KERNEL_MODULES", "Real", "cache_dir", "jitable", "njit_cached", "sources_digest"]
+from hierfedcea.caches import NUMBA_CACHE_VARIABLE, node_cache_dir
+
+__all__ = [
+    "KERNEL_MODULES",
+    "Real",
+    "cache_dir",
+    "jitable",
+    "modules_digest",
+    "njit_cached",
+    "sources_digest",
+]
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -51,25 +61,32 @@ KERNEL_MODULES = ("_jit", "_soa", "control", "drivers", "features", "kernel", "l
                   "oracle", "physics", "plant", "psychro", "tiles", "vecmath")  # fmt: skip
 
 
+def modules_digest(names: Iterable[str], salt: str = "") -> str:
+    """SHA-256 of ``salt`` and the sources of the :mod:`hierfedcea.sim` modules ``names``.
+
+    The key of every cache of things the simulator computes (kernel, datasets, oracle): a
+    change to any of those modules gives a new key.
+    """
+    h = hashlib.sha256()
+    if salt:
+        h.update(salt.encode())
+    for name in names:
+        h.update(name.encode())
+        h.update(Path(__file__).with_name(f"{name}.py").read_bytes())
+    return h.hexdigest()
+
+
 @functools.cache
 def sources_digest() -> str:
     """SHA-256 of the kernel's source modules (:data:`KERNEL_MODULES`)."""
-    h = hashlib.sha256()
-    for name in KERNEL_MODULES:
-        path = Path(__file__).with_name(f"{name}.py")
-        h.update(name.encode())
-        h.update(path.read_bytes())
-    return h.hexdigest()
+    return modules_digest(KERNEL_MODULES)
 
 
 def cache_dir() -> Path:
     """The numba cache directory of this kernel version on this machine (module docstring)."""
-    base = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
-        "hierfedcea",
-        "numba",
-    )
-    return Path(base) / f"kernel-{sources_digest()[:16]}"
+    given = os.environ.get(NUMBA_CACHE_VARIABLE)
+    base = Path(given) if given else node_cache_dir() / "numba"
+    return base / f"kernel-{sources_digest()[:16]}"
 
 
 def _cache_class() -> Any:

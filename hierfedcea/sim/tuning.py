@@ -30,7 +30,6 @@ import dataclasses
 import functools
 import hashlib
 import json
-import os
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -40,8 +39,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize
 
+from hierfedcea.caches import CACHE_DIR_VARIABLE, node_cache_dir
 from hierfedcea.errors import ConfigError
-from hierfedcea.sim._jit import KERNEL_MODULES
+from hierfedcea.sim._jit import KERNEL_MODULES, modules_digest
 from hierfedcea.sim.closed_loop import evaluate
 from hierfedcea.sim.features import check_features
 from hierfedcea.sim.fleet import Facility
@@ -66,7 +66,7 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 
 #: Environment variable naming the cache directory (default ``$XDG_CACHE_HOME/hierfedcea``).
-CACHE_ENV = "HIERFEDCEA_CACHE_DIR"
+CACHE_ENV = CACHE_DIR_VARIABLE
 _FORMAT = "hierfedcea.sim.tuning/1"
 
 
@@ -224,11 +224,7 @@ PHYSICS_MODULES = (*KERNEL_MODULES, "closed_loop", "crops", "disturbances", "equ
 
 def _sources_digest() -> str:
     """SHA-256 of the sources of :data:`PHYSICS_MODULES`."""
-    h = hashlib.sha256()
-    for name in sorted(PHYSICS_MODULES):
-        h.update(name.encode())
-        h.update(Path(__file__).with_name(f"{name}.py").read_bytes())
-    return h.hexdigest()
+    return modules_digest(sorted(PHYSICS_MODULES))
 
 
 @functools.cache
@@ -237,12 +233,8 @@ def _digest() -> str:
 
 
 def default_cache_dir() -> Path:
-    """``$HIERFEDCEA_CACHE_DIR/oracle``, else ``$XDG_CACHE_HOME/hierfedcea/oracle``."""
-    given = os.environ.get(CACHE_ENV)
-    if given:
-        return Path(given).expanduser() / "oracle"
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base).expanduser() / "hierfedcea" / "oracle"
+    """``oracle/`` of the node's cache directory (:func:`hierfedcea.caches.node_cache_dir`)."""
+    return node_cache_dir() / "oracle"
 
 
 @dataclasses.dataclass(frozen=True)
