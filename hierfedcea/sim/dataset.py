@@ -39,11 +39,12 @@ from hierfedcea.sim.closed_loop import simulate
 from hierfedcea.sim.crops import CROPS
 from hierfedcea.sim.features import check_feature_mode
 from hierfedcea.sim.fleet import Facility, make_facility
+from hierfedcea.sim.labels import consistent_integrator, oracle_labels
 from hierfedcea.sim.oracle import OraclePolicy, oracle_policy
 from hierfedcea.sim.plant import DT_S, facility_params, steady_transpiration
 from hierfedcea.sim.policies import Policy, ScaledPolicy, default_policy
 from hierfedcea.sim.psychro import _es_kpa, _w_from_e
-from hierfedcea.sim.tuning import consistent_integrator, oracle_labels, tuned_oracle
+from hierfedcea.sim.tuning import tuned_oracle
 
 __all__ = [
     "LABEL_MODES",

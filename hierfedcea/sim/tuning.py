@@ -15,7 +15,8 @@ The SIMC rule reads the integrator ``I`` (to tell which actuator carries the loa
 ``I`` scales with ``1 / Ki`` of whoever ran the loop; what carries over between controllers
 is the integral action ``Ki I`` (the actuator load).  The label is therefore taken at the
 integrator the tuned oracle itself would hold for that load: the root of
-``I Ki_oracle(x, I) = Ki I``.
+``I Ki_oracle(x, I) = Ki I`` (:mod:`hierfedcea.sim.labels`, whose
+:func:`consistent_integrator` and :func:`oracle_labels` this module re-exports).
 
 Results are cached on disk (:class:`OracleCache`), keyed by a SHA-256 of the facility, the
 tuning settings and the source of the simulator's physics modules, so a physics change re-tunes
@@ -36,16 +37,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 from scipy.optimize import minimize
 
 from hierfedcea.caches import CACHE_DIR_VARIABLE, node_cache_dir
 from hierfedcea.errors import ConfigError
 from hierfedcea.sim._jit import KERNEL_MODULES, modules_digest
 from hierfedcea.sim.closed_loop import evaluate
-from hierfedcea.sim.features import check_features
 from hierfedcea.sim.fleet import Facility
-from hierfedcea.sim.oracle import OraclePolicy, oracle_policy
+from hierfedcea.sim.labels import consistent_integrator, oracle_labels
+from hierfedcea.sim.oracle import oracle_policy
 from hierfedcea.sim.policies import ScaledPolicy
 
 __all__ = [
@@ -324,87 +325,3 @@ def tuned_oracle(
     """The tuned oracle of ``facility`` (SIMC gains times its fitted multipliers)."""
     directory = (OracleCache() if cache is None else cache).directory
     return _tuned_policy(facility, spec, str(directory))
-
-
-def _base_and_scale(oracle: OraclePolicy | ScaledPolicy) -> tuple[OraclePolicy, FloatArray]:
-    scale = np.ones(3)
-    policy: Any = oracle
-    while isinstance(policy, ScaledPolicy):
-        scale = scale * np.asarray(policy.scale)
-        policy = policy.base
-    if not isinstance(policy, OraclePolicy):
-        raise ConfigError(
-            f"labels need the SIMC oracle or a scaled one. Found {type(policy).__name__}"
-        )
-    return policy, scale
-
-
-def consistent_integrator(
-    oracle: OraclePolicy | ScaledPolicy,
-    x: ArrayLike,
-    integral_action: ArrayLike,
-    iterations: int = 20,
-) -> FloatArray:
-    """The integrator ``I`` (kPa s) the oracle would hold while carrying ``integral_action``.
-
-    Solves ``I Ki(x with feature 6 = I) = a`` (``a`` the integral action ``Ki I``,
-    dimensionless).  ``Ki`` depends on ``I`` only through the blend of the two actuators,
-    which saturates within a few tens of kPa s, so a few fixed-point steps from the
-    saturated side settle most points; the others are bisected between 0 and a bracket grown
-    from ``a / Ki`` (``I Ki(I)`` is continuous with the sign of ``I``: a root lies in it).
-
-    Parameters
-    ----------
-    oracle : OraclePolicy or ScaledPolicy of one
-    x : array_like, shape (n, 7)
-        Operating points (feature 6 is ignored).
-    integral_action : array_like, shape (n,)
-        ``Ki I`` of the loop at those points.
-    iterations : int
-        Bisection steps for the points the fixed point does not settle (each halves the
-        bracket: 20 leave ~1e-6 of it, far below what the blend resolves).
-    """
-    base, scale = _base_and_scale(oracle)
-    pts = check_features(x).copy()
-    a = np.asarray(integral_action, dtype=np.float64).reshape(-1)
-    if a.shape != (pts.shape[0],) or not np.all(np.isfinite(a)):
-        raise ConfigError(f"integral_action must be {pts.shape[0]} finite values")
-
-    def ki(rows: NDArray[np.intp], integ: FloatArray) -> FloatArray:
-        sub = pts[rows].copy()
-        sub[:, 6] = integ
-        return np.asarray(np.maximum(base(sub)[:, 1] * scale[1], 1e-12), dtype=np.float64)
-
-    every = np.arange(a.size)
-    integ = a / ki(every, np.sign(a) * 1e3)  # the saturated side's guess
-    for _ in range(3):
-        integ = a / ki(every, integ)
-    tol = 1e-9 * np.maximum(np.abs(a), 1e-12)
-    todo = np.flatnonzero(np.abs(integ * ki(every, integ) - a) > tol)
-    if todo.size:
-        aa, sign = a[todo], np.sign(a[todo])
-        lo, hi = np.zeros(todo.size), integ[todo]
-        for _ in range(30):  # grow the bracket until it holds the root
-            short = sign * (hi * ki(todo, hi) - aa) < 0
-            if not short.any():
-                break
-            hi = np.where(short, 2.0 * hi, hi)
-        for _ in range(iterations):
-            mid = 0.5 * (lo + hi)
-            below = sign * (mid * ki(todo, mid) - aa) < 0
-            lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
-        integ[todo] = 0.5 * (lo + hi)
-    return np.asarray(integ)
-
-
-def oracle_labels(
-    oracle: OraclePolicy | ScaledPolicy, x: ArrayLike, integral_action: ArrayLike
-) -> FloatArray:
-    """Oracle gains (n, 3) at operating points ``x`` where the loop carries ``integral_action``.
-
-    Feature 6 of ``x`` is replaced by :func:`consistent_integrator`, so the label does not
-    depend on the gains of the controller that happened to run the loop.
-    """
-    pts = check_features(x).copy()
-    pts[:, 6] = consistent_integrator(oracle, pts, integral_action)
-    return np.asarray(oracle(pts), dtype=np.float64)
