@@ -20,14 +20,16 @@ for rows the fixed point settles), and checks that both backends give the same l
 The tuned oracle comes from the oracle cache if it holds the facility's entry for these
 sources; otherwise SIMC x (1, 1.5, 1) stands in (same cost; the table says which).
 
-Measured (commit of branch ``oracle`` after 814e08f, the 2-core machine shared with three
-other helpers' test runs and a benchmark, load 4-5; facilities 0-2, best of 7):
-``oracle_labels`` 18.4 -> 0.45 ms per day (x41); ``make_dataset`` of the day 27.4 -> 9.6
-ms (x2.9), of which the closed loop is 8.7 ms; labels identical to the last bit of float64.
+Measured (commit 5e11284, branch ``oracle``; the 2-core machine shared with three other
+helpers' test runs and a benchmark, load average 7; facilities 0-2, best of 7):
+``oracle_labels`` 17.6 / 22.6 / 15.3 -> 0.87 / 0.92 / 0.85 ms per day (x20 / x25 / x18),
+``make_dataset`` of the day 36.3 / 34.4 / 26.5 -> 8.6 / 9.5 / 9.5 ms (x4.2 / x3.6 / x2.8),
+of which the closed loop is 8.3-10.5 ms; labels identical to the last bit of float64.  Over
+three runs at load 5-7 the median ratios were x20-24 (labels) and x2.8-3.6 (dataset).
 The reference evaluates the rule 27 times per day on F00 (5 passes over 1,000 rows, 1 bracket
 and 20 bisection passes over the 345 unsettled rows, 1 final pass: 13,245 row evaluations).
-The first call in a fresh numba cache compiles the solver (~30 s at load 5); later
-processes load it from the disk cache (< 1 s).
+The first call in a fresh numba cache compiles the solver (14.5 s of CPU, 36 s wall at load
+7); later processes load it from the disk cache (< 1 s).
 
 Usage: ``python benchmarks/oracle_labels.py [--facilities 0,1,2] [--repeats 7]``; the last
 line is JSON.
