@@ -55,7 +55,15 @@ from hierfedcea.strategies.registry import initial_model
 from hierfedcea.tiers import SHARED_TIERS, Tier, TierMap, parse_record_key, record_key
 from hierfedcea.training import LocalTrainer, LocalTrainResult
 
-__all__ = ["Call", "TieredClient", "TrainRound", "local_data", "prepare_plan", "trainer_for"]
+__all__ = [
+    "Call",
+    "FinalEvaluation",
+    "TieredClient",
+    "TrainRound",
+    "local_data",
+    "prepare_plan",
+    "trainer_for",
+]
 
 _LOG = logging.getLogger(__name__)
 
@@ -218,6 +226,28 @@ def prepare_plan(cfg: RunConfig, index: int, steps: int | None = None) -> None:
     """
     steps = cfg.training.local_steps if steps is None else steps
     _plan(cfg, tier_map_for(cfg), _planning_examples(cfg, index), steps)
+
+
+@dataclass
+class FinalEvaluation:
+    """An EVALUATE message between :meth:`TieredClient.begin_evaluate` and ``finish_evaluate``.
+
+    Attributes
+    ----------
+    call, t0, fs
+        The message, when its handling began and the job's facility state, as in
+        :class:`TrainRound` (the ledger closed through the last round).
+    plan : PrivacyPlan or None
+        The job's privacy plan at this facility.
+    model : dict
+        The model to evaluate (the deployed one) by parameter name.
+    """
+
+    call: Call
+    t0: float
+    fs: FacilityState
+    plan: PrivacyPlan | None
+    model: Arrays
 
 
 @dataclass
@@ -559,6 +589,24 @@ class TieredClient:
 
     def evaluate(self, call: Call) -> RecordDict:
         """Handle the final EVALUATE message: the deployed model over the long horizon."""
+        final = self.begin_evaluate(call)
+        metrics = evaluate_model(
+            call.cfg,
+            call.index,
+            final.model,
+            days=call.cfg.eval.final_days,
+            start_day=call.cfg.eval.final_start_day,
+            final=True,
+        )
+        return self.finish_evaluate(final, metrics)
+
+    def begin_evaluate(self, call: Call) -> FinalEvaluation:
+        """The final evaluation up to the simulation: close the ledger, build the model.
+
+        :meth:`evaluate` is ``finish_evaluate(begin_evaluate(call), evaluate_model(...))``;
+        a bundled message simulates several jobs' models in one call in between
+        (:func:`~hierfedcea.clients.facility.evaluate_models`).
+        """
         t0 = time.perf_counter()
         fs = call.load_state(final=True)
         plan = self.plan(call)
@@ -566,17 +614,25 @@ class TieredClient:
             fs.ledger = plan.close_gaps(fs.ledger, through_round=call.server_round)
             call.save_state(fs)
         received = received_parameters(call.msg.content.array_records["arrays"])
-        data = local_data(call)
         model = self.final_model(call, fs, received)
-        metrics = evaluate_model(
-            call.cfg,
-            call.index,
-            model,
-            days=call.cfg.eval.final_days,
-            start_day=call.cfg.eval.final_start_day,
-            final=True,
-        )
-        metrics["num-examples"] = float(data.num_train)
+        return FinalEvaluation(call, t0, fs, plan, model)
+
+    def finish_evaluate(
+        self,
+        final: FinalEvaluation,
+        metrics: dict[str, float],
+        elapsed: float | None = None,
+    ) -> RecordDict:
+        """The EVALUATE reply from the closed-loop ``metrics`` of ``final.model``.
+
+        ``elapsed`` (s): this job's own handling time when its simulation was shared with
+        other jobs (``client-seconds`` is then that plus this call's time); None: the time
+        since :meth:`begin_evaluate`.
+        """
+        t1 = time.perf_counter()
+        call, fs, plan = final.call, final.fs, final.plan
+        metrics = dict(metrics)
+        metrics["num-examples"] = float(local_data(call).num_train)
         metrics["local-steps"] = float(fs.local_steps)
         if fs.ledger is not None:
             spend = plan.spend(fs.ledger) if plan is not None else None
@@ -584,7 +640,11 @@ class TieredClient:
             metrics.update(
                 run_spend(call.job_states(), job_configs(dict(call.context.run_config)), call.job)
             )
-        metrics["client-seconds"] = time.perf_counter() - t0
+        metrics["client-seconds"] = (
+            time.perf_counter() - final.t0
+            if elapsed is None
+            else elapsed + time.perf_counter() - t1
+        )
         facility = facility_of(call.cfg, call.index)
         return RecordDict(
             {

@@ -18,6 +18,12 @@ gradient steps) and take their one-job path inside the bundle; so does any job w
 cannot be batched. A job whose handling raises gets an error entry in the bundled reply and
 the others go on, as with one message per job; if the batched call itself raises, its jobs
 are retried one by one so that only the faulty one fails.
+
+A bundled final EVALUATE message is handled alike: every job's
+:meth:`~hierfedcea.clients.algorithms.TieredClient.begin_evaluate` (ledger, deployed model),
+one closed-loop simulation of all the models
+(:func:`~hierfedcea.clients.facility.evaluate_models`, each on its own lanes and seed, so
+each job's metrics are those of its own evaluation), every job's ``finish_evaluate``.
 """
 
 from __future__ import annotations
@@ -27,14 +33,15 @@ import traceback
 from collections.abc import Callable
 from functools import partial
 from logging import ERROR
+from typing import TypeVar
 
 from flwr.app import Context, Error, Message, RecordDict
 from flwr.common.constant import ErrorCode
 from flwr.supercore import log
 
 from hierfedcea.bundle import job_message, pack, unpack
-from hierfedcea.clients.algorithms import Call, TieredClient, TrainRound, local_data
-from hierfedcea.clients.facility import train_generator
+from hierfedcea.clients.algorithms import Call, FinalEvaluation, TieredClient, local_data
+from hierfedcea.clients.facility import evaluate_model, evaluate_models, train_generator
 from hierfedcea.privacy.noise import RandomSource
 from hierfedcea.training import LocalTrainer
 from hierfedcea.training.batched import BatchedJob, batchable, train_batched
@@ -45,6 +52,7 @@ __all__ = ["Resolve", "evaluate_bundle", "round_source", "train_bundle"]
 Resolve = Callable[[Message, Context], tuple[Call, TieredClient]]
 
 Outcome = RecordDict | Error
+B = TypeVar("B")
 
 
 def round_source(call: Call, trainer: LocalTrainer) -> RandomSource:
@@ -90,18 +98,30 @@ def _batched(call: Call, algorithm: TieredClient) -> bool:
         return False
 
 
-def _train_together(jobs: dict[int, tuple[Call, TieredClient]]) -> dict[int, Outcome]:
-    """Begin every job, run their local rounds in one batched call, finish every job."""
+def _begin_all(
+    jobs: dict[int, tuple[Call, TieredClient]], begin: Callable[[TieredClient, Call], B]
+) -> tuple[dict[int, Outcome], dict[int, tuple[TieredClient, B, float]]]:
+    """``begin(algorithm, call)`` of every job.
+
+    Returns the failed jobs' errors, and the others' algorithm, begun state and the seconds
+    their beginning took.
+    """
     out: dict[int, Outcome] = {}
-    begun: dict[int, tuple[TieredClient, TrainRound, float]] = {}
+    begun: dict[int, tuple[TieredClient, B, float]] = {}
     for job, (call, algorithm) in jobs.items():
         t0 = time.perf_counter()
         try:
-            round_ = algorithm.begin_train(call)
+            state = begin(algorithm, call)
         except Exception as err:
             out[job] = _error(job, err)
             continue
-        begun[job] = (algorithm, round_, time.perf_counter() - t0)
+        begun[job] = (algorithm, state, time.perf_counter() - t0)
+    return out, begun
+
+
+def _train_together(jobs: dict[int, tuple[Call, TieredClient]]) -> dict[int, Outcome]:
+    """Begin every job, run their local rounds in one batched call, finish every job."""
+    out, begun = _begin_all(jobs, lambda algorithm, call: algorithm.begin_train(call))
     specs = []
     for algorithm, round_, _ in begun.values():
         call = round_.call
@@ -156,8 +176,56 @@ def train_bundle(msg: Message, context: Context, resolve: Resolve) -> RecordDict
 
 
 def evaluate_bundle(msg: Message, context: Context, resolve: Resolve) -> RecordDict:
-    """Handle a bundled EVALUATE message (each job's final evaluation in turn)."""
+    """Handle a bundled EVALUATE message: every job's final evaluation, simulated together.
+
+    Jobs with the same horizon (``eval.final-days``, ``eval.final-start-day``) share one
+    closed-loop simulation (:func:`~hierfedcea.clients.facility.evaluate_models`: each
+    job's model on its own lanes, results equal to its one-job evaluation).
+    """
     order, out, calls = _resolve_all(msg, context, resolve)
+    groups: dict[tuple[float, int], dict[int, tuple[Call, TieredClient]]] = {}
     for job, (call, algorithm) in calls.items():
-        out[job] = _guarded(job, partial(algorithm.evaluate, call))
+        if type(algorithm).evaluate is not TieredClient.evaluate:  # its own evaluation
+            out[job] = _guarded(job, partial(algorithm.evaluate, call))
+            continue
+        horizon = (float(call.cfg.eval.final_days), int(call.cfg.eval.final_start_day))
+        groups.setdefault(horizon, {})[job] = (call, algorithm)
+    for (days, start_day), jobs in groups.items():
+        out.update(_evaluate_together(jobs, days, start_day))
     return pack({job: out[job] for job in order})
+
+
+def _evaluate_together(
+    jobs: dict[int, tuple[Call, TieredClient]], days: float, start_day: int
+) -> dict[int, Outcome]:
+    """Begin every job's final evaluation, simulate all models in one call, finish each."""
+    out, begun = _begin_all(jobs, lambda algorithm, call: algorithm.begin_evaluate(call))
+    t0 = time.perf_counter()
+    try:
+        results = evaluate_models(
+            [(f.call.cfg, f.call.index, f.model) for _, f, _ in begun.values()],
+            days=days,
+            start_day=start_day,
+            final=True,
+        )
+    except Exception as err:  # find the faulty job: each simulated on its own
+        for job, (algorithm, final, _) in begun.items():
+            out[job] = _guarded(job, partial(_evaluate_alone, algorithm, final, days, start_day))
+        log(ERROR, "shared final evaluation failed (%s); jobs evaluated one by one", err)
+        return out
+    share = (time.perf_counter() - t0) / max(len(begun), 1)
+    for (job, (algorithm, final, begin_s)), metrics in zip(begun.items(), results, strict=True):
+        out[job] = _guarded(
+            job, partial(algorithm.finish_evaluate, final, metrics, elapsed=begin_s + share)
+        )
+    return out
+
+
+def _evaluate_alone(
+    algorithm: TieredClient, final: FinalEvaluation, days: float, start_day: int
+) -> RecordDict:
+    call = final.call
+    metrics = evaluate_model(
+        call.cfg, call.index, final.model, days=days, start_day=start_day, final=True
+    )
+    return algorithm.finish_evaluate(final, metrics)

@@ -9,7 +9,7 @@ nothing is global state.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -24,6 +24,7 @@ from hierfedcea.model import PIDMLP, paper_view
 from hierfedcea.sim import (
     Dataset,
     Facility,
+    FacilityMetrics,
     MLPPolicy,
     Policy,
     evaluate,
@@ -36,6 +37,7 @@ __all__ = [
     "FacilityData",
     "derived_seed",
     "evaluate_model",
+    "evaluate_models",
     "evaluate_policy",
     "facility_data",
     "facility_of",
@@ -219,6 +221,46 @@ def evaluate_model(
     return evaluate_policy(cfg, index, policy, days=days, start_day=start_day, final=final)
 
 
+def evaluate_models(
+    runs: Sequence[tuple[RunConfig, int, PIDMLP | Mapping[str, NDArray[np.generic]]]],
+    *,
+    days: float,
+    start_day: int,
+    final: bool,
+) -> list[dict[str, float]]:
+    """:func:`evaluate_model` of several (job config, facility index, model) in one simulation.
+
+    Every run is simulated on its own lanes (its facility's zones, its own seed), so each
+    result equals that run's :func:`evaluate_model` exactly; sharing the call fills the
+    compiled kernel's tiles (a facility's 10 zones alone use 10 of 16 lanes) and draws the
+    weather and disturbances of runs with the same facility and seed once.  This is how a
+    facility evaluates every job of a bundled final EVALUATE message.
+    """
+    if days <= 0:
+        return [{} for _ in runs]
+    if not runs:
+        return []
+    policies = [
+        MLPPolicy.from_paper_view(paper_view(model), cfg.testbed.features) for cfg, _, model in runs
+    ]
+    records = evaluate(
+        [facility_of(cfg, index) for cfg, index, _ in runs],
+        policies,
+        days=days,
+        seed=[_eval_seed(cfg, index, final) for cfg, index, _ in runs],
+        start_day=start_day,
+    )
+    return [_metrics(r) for r in records]
+
+
+def _eval_seed(cfg: RunConfig, index: int, final: bool) -> int:
+    return derived_seed(cfg.seed, index, _FINAL if final else _EVAL)
+
+
+def _metrics(record: FacilityMetrics) -> dict[str, float]:
+    return {k: float(v) for k, v in record.as_dict().items() if isinstance(v, int | float)}
+
+
 def evaluate_policy(
     cfg: RunConfig,
     index: int,
@@ -236,11 +278,11 @@ def evaluate_policy(
     """
     if days <= 0:
         return {}
-    seed = derived_seed(cfg.seed, index, _FINAL if final else _EVAL)
+    seed = _eval_seed(cfg, index, final)
     (record,) = evaluate(
         [facility_of(cfg, index)], [policy], days=days, seed=seed, start_day=start_day
     )
-    return {k: float(v) for k, v in record.as_dict().items() if isinstance(v, int | float)}
+    return _metrics(record)
 
 
 def train_generator(

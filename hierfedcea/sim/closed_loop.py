@@ -93,7 +93,7 @@ class _Prepared:
 
 def _prepare(
     facs: tuple[Facility, ...],
-    seed: int,
+    seed: int | tuple[int, ...],
     start_day: int,
     days: float,
     disturbances: bool,
@@ -102,9 +102,15 @@ def _prepare(
     weather: Sequence[WeatherSeries] | None = None,
 ) -> _Prepared:
     lanes = build_lanes(facs) if lanes is None else lanes
+    seeds = (seed,) * len(facs) if isinstance(seed, int) else seed
     n_steps = round(days * 86400.0 / DT_S)
     if weather is None:
-        wx_full = np.stack([_weather_grid(f, seed, start_day, days) for f in facs])
+        grids: dict[tuple[str, int, int], FloatArray] = {}  # one per site and seed
+        keys = [(f.climate_zone, f.seed, s) for f, s in zip(facs, seeds, strict=True)]
+        for f, key in zip(facs, keys, strict=True):
+            if key not in grids:
+                grids[key] = _weather_grid(f, key[2], start_day, days)
+        wx_full = np.stack([grids[key] for key in keys])
     else:
         wx_full = np.stack([np.stack([w.t_out_c, w.w_out, w.ghi_w_m2], axis=1) for w in weather])
     ratio = round(GRID_DT_S / DT_S)
@@ -116,7 +122,9 @@ def _prepare(
     )
     rng = np.array(
         [
-            np.random.SeedSequence([seed, facs[fi].seed, 3, int(z)]).generate_state(1, np.uint64)[0]
+            np.random.SeedSequence([seeds[fi], facs[fi].seed, 3, int(z)]).generate_state(
+                1, np.uint64
+            )[0]
             | np.uint64(1)
             for fi, z in zip(lanes.facility, lanes.zone, strict=True)
         ],
@@ -133,7 +141,7 @@ def _prepare(
                 f"weather covers {wx_full.shape[1]} grid points; the run needs {g0 + n_grid}"
             )
         ev = (
-            events(lanes, seed, start_day, c0 // 8640, n_grid, GRID_DT_S)
+            events(lanes, seeds, start_day, c0 // 8640, n_grid, GRID_DT_S)
             if disturbances
             else np.zeros((lanes.n, n_grid, 2))
         )
@@ -144,7 +152,7 @@ def _prepare(
 @functools.lru_cache(maxsize=256)
 def _prepared(
     facs: tuple[Facility, ...],
-    seed: int,
+    seed: int | tuple[int, ...],
     start_day: int,
     days: float,
     disturbances: bool,
@@ -248,7 +256,7 @@ def simulate(
     facilities: Sequence[Facility],
     policies: Sequence[Callable[[ArrayLike], FloatArray]],
     days: float = 1.0,
-    seed: int = 0,
+    seed: int | Sequence[int] = 0,
     start_day: int = 0,
     *,
     gain_update_s: float = 60.0,
@@ -270,8 +278,11 @@ def simulate(
         One per facility: ``policy(X (n, 7)) -> gains (n, 3)`` in physical units.
     days : float
         Simulated days (> 0; 0.25 = 6 h).
-    seed : int
-        Seed of weather, disturbances and sensor noise (>= 0).
+    seed : int or sequence of int
+        Seed of weather, disturbances and sensor noise (>= 0), or one per facility.  A
+        facility's results depend only on it, its policy and its seed, never on the other
+        facilities of the call: several runs of one facility (e.g. several jobs' models)
+        can share a call, filling the kernel's tiles (16 lanes) with useful lanes.
     start_day : int
         Day of year of the start (0 = 1 January).
     gain_update_s : float
@@ -298,8 +309,7 @@ def simulate(
         )
     if not (np.isfinite(days) and days > 0):
         raise ConfigError(f"days must be > 0. Found {days!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise ConfigError(f"seed must be an integer >= 0. Found {seed!r}")
+    seeds = _check_seeds(seed, len(facs))
     if backend not in ("numba", "numpy"):
         raise ConfigError(f"backend must be 'numba' or 'numpy'. Found {backend!r}")
     upd = round(gain_update_s / DT_S)
@@ -320,10 +330,10 @@ def simulate(
     warm = round(min(warmup_s, 0.25 * days * 86400.0) / DT_S)
     chunk = chunk_days * 86400 // int(DT_S)
     if lanes is None and weather is None and days <= _PREPARED_MAX_DAYS:
-        prep = _prepared(facs, int(seed), int(start_day), float(days), disturbances, chunk)
+        prep = _prepared(facs, seeds, int(start_day), float(days), disturbances, chunk)
     else:
         prep = _prepare(
-            facs, int(seed), int(start_day), float(days), disturbances, chunk, lanes, weather
+            facs, seeds, int(start_day), float(days), disturbances, chunk, lanes, weather
         )
     lanes, chunk_events, rng = prep.lanes, prep.events, prep.rng
     S, buf = prep.state.copy(), prep.buffer.copy()
@@ -379,6 +389,19 @@ def simulate(
     return SimulationResult(records, traces, LG, state0, S, lanes)
 
 
+def _check_seeds(seed: int | Sequence[int], n: int) -> int | tuple[int, ...]:
+    """``seed`` as an int (one for all) or a tuple of ``n`` ints; each an integer >= 0."""
+    many = isinstance(seed, Sequence) and not isinstance(seed, str)
+    values: list[object] = list(seed) if isinstance(seed, Sequence) and many else [seed]
+    for s in values:
+        if isinstance(s, bool) or not isinstance(s, int | np.integer) or s < 0:
+            raise ConfigError(f"seed must be an integer >= 0. Found {s!r}")
+    if many and len(values) != n:
+        raise ConfigError(f"need one seed per facility: {n} facilities, {len(values)} seeds")
+    ints = tuple(int(s) for s in values)  # type: ignore[call-overload]
+    return ints if many else ints[0]
+
+
 def _call_policy(fn: Callable[..., FloatArray], x: FloatArray, fac: Facility) -> FloatArray:
     out = np.asarray(fn(x), dtype=np.float64)
     if out.shape != (x.shape[0], 3) or not np.all(np.isfinite(out)):
@@ -393,7 +416,7 @@ def evaluate(
     facilities: Sequence[Facility],
     policies: Sequence[Callable[[ArrayLike], FloatArray]],
     days: float = 1.0,
-    seed: int = 0,
+    seed: int | Sequence[int] = 0,
     start_day: int = 0,
     **options: Any,
 ) -> tuple[FacilityMetrics, ...]:

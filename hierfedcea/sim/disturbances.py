@@ -9,10 +9,13 @@
   (about 2 air changes per hour in a 4-m room) for one 5-min grid interval.
 
 Both are drawn per (evaluation seed, facility seed, day), so a day's disturbances do not
-depend on the length of the window that contains it.
+depend on the length of the window that contains it (nor on the other facilities of the
+run: a facility that appears twice with the same seed gets the same events, drawn once).
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -31,25 +34,40 @@ _IRR_LEN_S = 3600.0
 
 
 def events(
-    lanes: Lanes, seed: int, start_day: int, first_day: int, n_grid: int, grid_dt: float
+    lanes: Lanes,
+    seed: int | Sequence[int],
+    start_day: int,
+    first_day: int,
+    n_grid: int,
+    grid_dt: float,
 ) -> NDArray[np.float64]:
     """Disturbance inputs (n_lanes, n_grid, 2): moisture source (kg m-2 s-1), door air (m s-1).
 
     The grid starts at 00:00 of day ``first_day`` counted from ``start_day`` (so absolute day
-    ``start_day + first_day``) with step ``grid_dt`` (s).
+    ``start_day + first_day``) with step ``grid_dt`` (s).  ``seed`` is the evaluation seed of
+    every facility, or one per facility of ``lanes``.
     """
+    facs = lanes.facilities
+    seeds = [int(seed)] * len(facs) if isinstance(seed, int | np.integer) else list(seed)
     out = np.zeros((lanes.n, n_grid, 2))
     n_days = int(np.ceil(n_grid * grid_dt / 86400.0)) + 1
     offsets = np.arange(int(np.ceil(_IRR_LEN_S / grid_dt)) + 1)
-    for fi, fac in enumerate(lanes.facilities):
+    done: dict[tuple[object, int], int] = {}  # (facility, seed) -> a facility index drawn
+    for fi, (fac, fseed) in enumerate(zip(facs, seeds, strict=True)):
         rows = np.flatnonzero(lanes.facility == fi)
+        first = done.setdefault((fac, fseed), fi)
+        if first != fi:  # the same facility under the same seed: the same draws
+            twin = np.flatnonzero(lanes.facility == first)
+            if np.array_equal(lanes.params[rows], lanes.params[twin]):
+                out[rows] = out[twin]
+                continue
         p = lanes.params[rows]
         on = p[:, L.P_LON_H] * 3600.0
         photo = p[:, L.P_PHOTO_H] * 3600.0
         for d in range(-1, n_days):
             day_abs = start_day + first_day + d
             rng = np.random.default_rng(
-                np.random.SeedSequence([seed, fac.seed, 2, day_abs + 10**6])
+                np.random.SeedSequence([fseed, fac.seed, 2, day_abs + 10**6])
             )
             t_ev = (
                 d * 86400.0

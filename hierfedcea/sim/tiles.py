@@ -2,7 +2,7 @@
 
 :func:`run_numba` takes the arrays of :mod:`hierfedcea.sim.drivers` (lane-major, one row
 per lane), packs them into tiles (:mod:`hierfedcea.sim._soa`: structure of arrays, lanes
-sorted by policy kind and padded to whole tiles with copies of the last lane), runs the
+sorted by policy kind, each kind padded to whole tiles with copies of its last lane), runs the
 compiled :func:`_tile_loop` and unpacks state, metrics, ledger, buffers and RNG states.
 
 Per tile and step, the phases run as separate loops over the tile's lanes, each free of
@@ -278,6 +278,24 @@ def _untiled(flat: Arr, n_tiles: int, n_lanes: int) -> Arr:
     return t.reshape(n_tiles * TILE, -1)
 
 
+def _tile_order(kind: Arr) -> tuple[Arr, Arr]:
+    """(lane of each tile slot, original lane of each slot or -1 for padding).
+
+    Lanes are sorted by policy kind (stable) and each kind is padded to whole tiles with
+    copies of its last lane, so that every tile holds one kind: a tile's gain loop then
+    always runs over all ``TILE`` lanes, the same code whatever other lanes share the call,
+    and a lane's results do not depend on them (bit for bit).
+    """
+    order = np.argsort(kind, kind="stable")
+    groups = np.split(order, np.flatnonzero(np.diff(kind[order])) + 1)
+    idx, orig = [], []
+    for g in groups:
+        pad = -g.size % TILE
+        idx += [g, np.full(pad, g[-1])]
+        orig += [g, np.full(pad, -1)]
+    return np.concatenate(idx), np.concatenate(orig).astype(np.int64)
+
+
 def run_numba(
     P: Arr, PN: Arr, S: Arr, M: Arr, LG: Arr, BUF: Arr, RNG: Arr, DEL: Arr, WX: Arr,
     FAC: Arr, EV: Arr, KIND: Arr, POL: Arr, GAINS: Arr, TR: Arr, k0: int, n: int, kc0: int,
@@ -286,11 +304,8 @@ def run_numba(
 ) -> None:  # fmt: skip
     """Numba path (same arguments and in-place results as ``drivers.run_numpy``)."""
     n_l = P.shape[0]
-    n_tiles = -(-n_l // TILE)
-    order = np.argsort(KIND, kind="stable")  # lanes of one policy kind are contiguous
-    idx = np.concatenate([order, np.full(n_tiles * TILE - n_l, order[-1])])
-    orig = np.full(n_tiles * TILE, -1, dtype=np.int64)
-    orig[:n_l] = order
+    idx, orig = _tile_order(KIND)
+    n_tiles = idx.size // TILE
     kinds = KIND[idx].reshape(n_tiles, TILE)
     bounds = np.stack([np.searchsorted(row, np.arange(6), side="left") for row in kinds]).astype(
         np.int64
@@ -315,6 +330,8 @@ def run_numba(
         bool(ledger),
     )  # fmt: skip
     _, _, _, st, mt, lgt, buft, _ = tiles
+    real = orig >= 0
+    lanes = orig[real]
     for out, flat in ((S, st), (M, mt), (LG, lgt), (BUF.reshape(n_l, -1), buft)):
-        out[order] = _untiled(flat, n_tiles, n_l)[:n_l]
-    RNG[order] = rng[:n_l]
+        out[lanes] = _untiled(flat, n_tiles, n_l)[real]
+    RNG[lanes] = rng[real]

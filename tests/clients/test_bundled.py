@@ -172,3 +172,20 @@ def test_a_job_whose_trainer_cannot_be_built_fails_alone(tmp_path, monkeypatch) 
         for d in _job_dirs(tmp_path)
     }
     assert sorted(trained.values()) == [[0, 0, 0], [3, 3, 3]]
+
+
+def test_a_failing_shared_final_evaluation_falls_back_to_each_jobs(tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    jobs = JOBS[2:4]
+    _run(tmp_path / "plain", bundle=False, jobs=jobs)
+    shared = []
+
+    def broken(runs, **kwargs):  # type: ignore[no-untyped-def]
+        shared.append(len(runs))
+        raise RuntimeError("no sharing today")
+
+    monkeypatch.setattr(bundled, "evaluate_models", broken)
+    _run(tmp_path / "bundled", bundle=True, jobs=jobs)
+    assert shared == [len(jobs)] * 3  # one shared call per facility was tried
+    for directory in _job_dirs(tmp_path / "plain"):
+        other = tmp_path / "bundled" / directory.name
+        _close(read_final(directory), read_final(other), directory.name)
