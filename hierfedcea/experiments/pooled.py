@@ -27,7 +27,8 @@ Training uses :class:`hierfedcea.training.LocalTrainer` with the run's ``lr`` an
 Poisson batches and the MSE loss — the optimiser, loss and sampling of every federated
 method — from the run's round-0 model (:func:`hierfedcea.strategies.registry.initial_model`).
 Evaluation is the federated methods' final evaluation, :func:`evaluate_model` with
-``final=True`` over ``eval.final-days`` from ``eval.final-start-day``; outputs are the same
+``final=True`` over ``eval.final-days`` from ``eval.final-start-day`` (eight facilities per
+task in one :func:`evaluate_models` call, the same metrics); outputs are the same
 ``config.json`` / ``final.json`` as a federated job, so the report reads every method alike.
 """
 
@@ -46,7 +47,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from hierfedcea.clients.facility import derived_seed, evaluate_model, facility_data, facility_of
+from hierfedcea.clients.facility import derived_seed, evaluate_models, facility_data, facility_of
 from hierfedcea.config import NON_FEDERATED_METHODS, RunConfig, to_run_config
 from hierfedcea.errors import ConfigError
 from hierfedcea.methods import tier_map_named
@@ -261,23 +262,29 @@ def _one_thread() -> None:
         torch.set_num_threads(1)  # a 36-parameter model: threads only add overhead
 
 
+#: Facilities per evaluation task, simulated in one call: 8 x 10 zones = 80 lanes, five full
+#: 16-lane tiles of the simulator (a facility alone fills 10 of its tile's 16 lanes).
+_EVAL_BATCH = 8
+
+
 def _evaluate(
-    cfg: RunConfig, index: int, arrays: Arrays, info: dict[str, float] | None = None
-) -> dict[str, float]:
+    cfg: RunConfig, models: list[tuple[int, Arrays, dict[str, float]]]
+) -> list[dict[str, float]]:
+    """Final evaluation of (facility index, model, extra metrics) of one job, in one call."""
     _one_thread()
     t0 = time.perf_counter()
-    metrics = evaluate_model(
-        cfg,
-        index,
-        arrays,
+    results = evaluate_models(
+        [(cfg, index, arrays) for index, arrays, _ in models],
         days=cfg.eval.final_days,
         start_day=cfg.eval.final_start_day,
         final=True,
     )
-    metrics["num-examples"] = float(facility_data(cfg, index).num_train)
-    metrics["client-seconds"] = time.perf_counter() - t0
-    metrics.update(info or {})
-    return metrics
+    share = (time.perf_counter() - t0) / max(len(models), 1)
+    for metrics, (index, _, info) in zip(results, models, strict=True):
+        metrics["num-examples"] = float(facility_data(cfg, index).num_train)
+        metrics["client-seconds"] = share
+        metrics.update(info)
+    return results
 
 
 def _centralized_task(cfg: RunConfig) -> tuple[Arrays, float]:
@@ -376,24 +383,29 @@ def run_pooled(cfg: RunConfig, *, output_dir: Path, workers: int = 1, echo: bool
             for label, job, _ in jobs
             if job.strategy.name == "current-tl"
         }
-        tasks: dict[str, dict[str, Future[Any]]] = {}
+        tasks: dict[str, list[tuple[list[str], Future[Any]]]] = {}
         extra: dict[str, dict[str, Any]] = {}
         for label, job, _ in jobs:
             ids = [facility_of(job, i).facility_id for i in range(job.fleet.num_facilities)]
             if label in central:
                 arrays, loss = central[label].result()
                 extra[label] = {"pretrain-loss": loss}
-                tasks[label] = {
-                    fid: pool.submit(_evaluate, job, i, arrays) for i, fid in enumerate(ids)
-                }
+                models: list[tuple[int, Arrays, dict[str, float]]] = [
+                    (i, arrays, {}) for i in range(len(ids))
+                ]
             else:
-                models = transfer[label].result()
-                tasks[label] = {
-                    fid: pool.submit(_evaluate, job, i, *models[i]) for i, fid in enumerate(ids)
-                }
+                models = [(i, *m) for i, m in enumerate(transfer[label].result())]
+            tasks[label] = [
+                (ids[b : b + _EVAL_BATCH], pool.submit(_evaluate, job, models[b : b + _EVAL_BATCH]))
+                for b in range(0, len(ids), _EVAL_BATCH)
+            ]
         for index, (label, job, directory) in enumerate(jobs):
             t0 = time.perf_counter()
-            per_facility = {fid: f.result() for fid, f in tasks[label].items()}
+            per_facility = {
+                fid: metrics
+                for fids, future in tasks[label]
+                for fid, metrics in zip(fids, future.result(), strict=True)
+            }
             info = _pooled_info(job) | extra.get(label, {})
             recorder = JobRecorder(directory)
             recorder.write_config(
