@@ -58,6 +58,11 @@ def main() -> None:
     parser.add_argument("--facility", type=int, default=3, help="index in the 30-fleet")
     parser.add_argument("--fleet-days", type=float, default=10.0)
     parser.add_argument("--repeats", type=int, default=1)
+    parser.add_argument(
+        "--no-shared",
+        action="store_true",
+        help="skip the shared call (to time an older checkout's hierfedcea via PYTHONPATH)",
+    )
     args = parser.parse_args()
 
     fleet = make_fleet(30, "full", seed=0)
@@ -78,7 +83,9 @@ def main() -> None:
 
     t_one, _ = _timed(lambda: evaluate([fac], models[:1], days=args.days, seed=101), 1)
     t_alone, rec_alone = _timed(alone, args.repeats)
-    t_shared, rec_shared = _timed(shared, args.repeats)
+    t_shared, rec_shared = (
+        (float("nan"), rec_alone) if args.no_shared else _timed(shared, args.repeats)
+    )
     np.testing.assert_equal(rec_shared, rec_alone)  # the same metrics, bit for bit
     mlp = [models[0]] * len(fleet)
     oracle = [oracle_policy(f) for f in fleet]

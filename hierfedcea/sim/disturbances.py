@@ -51,7 +51,6 @@ def events(
     seeds = [int(seed)] * len(facs) if isinstance(seed, int | np.integer) else list(seed)
     out = np.zeros((lanes.n, n_grid, 2))
     n_days = int(np.ceil(n_grid * grid_dt / 86400.0)) + 1
-    offsets = np.arange(int(np.ceil(_IRR_LEN_S / grid_dt)) + 1)
     done: dict[tuple[object, int], int] = {}  # (facility, seed) -> a facility index drawn
     for fi, (fac, fseed) in enumerate(zip(facs, seeds, strict=True)):
         rows = np.flatnonzero(lanes.facility == fi)
@@ -61,46 +60,71 @@ def events(
             if np.array_equal(lanes.params[rows], lanes.params[twin]):
                 out[rows] = out[twin]
                 continue
-        p = lanes.params[rows]
-        on = p[:, L.P_LON_H] * 3600.0
-        photo = p[:, L.P_PHOTO_H] * 3600.0
-        for d in range(-1, n_days):
-            day_abs = start_day + first_day + d
-            rng = np.random.default_rng(
-                np.random.SeedSequence([fseed, fac.seed, 2, day_abs + 10**6])
-            )
-            t_ev = (
-                d * 86400.0
-                + on[:, None]
-                + _IRR_FRACTIONS * photo[:, None]
-                + rng.normal(0.0, 600.0, (rows.size, 3))
-            )
-            amp = rng.uniform(0.1, 0.3, (rows.size, 3)) * p[:, L.P_E_DESIGN, None]
-            gi = np.ceil(t_ev / grid_dt).astype(np.int64)[:, :, None] + offsets
-            lag = gi * grid_dt - t_ev[:, :, None]
-            ok = (lag < _IRR_LEN_S) & (gi >= 0) & (gi < n_grid)
-            lane = np.broadcast_to(rows[:, None, None], gi.shape)
-            vals = np.broadcast_to(amp[:, :, None], gi.shape) * np.exp(-lag / _IRR_TAU_S)
-            np.add.at(out[:, :, 0], (lane[ok].astype(np.intp), gi[ok].astype(np.intp)), vals[ok])
-            n_day = rng.poisson(DOOR_RATE_DAY_H * photo / 3600.0)
-            n_night = rng.poisson(DOOR_RATE_NIGHT_H * (86400.0 - photo) / 3600.0)
-            z_day = np.repeat(np.arange(rows.size), n_day)
-            z_night = np.repeat(np.arange(rows.size), n_night)
-            t_door = np.concatenate(
-                [
-                    d * 86400.0 + on[z_day] + rng.uniform(0.0, 1.0, z_day.size) * photo[z_day],
-                    d * 86400.0
-                    + on[z_night]
-                    + photo[z_night]
-                    + rng.uniform(0.0, 1.0, z_night.size) * (86400.0 - photo[z_night]),
-                ]
-            )
-            idx = np.rint(t_door / grid_dt).astype(np.int64)
-            zz = np.concatenate([z_day, z_night])
-            keep = (idx >= 0) & (idx < n_grid)
-            np.add.at(
-                out[:, :, 1],
-                (rows[zz[keep]].astype(np.intp), idx[keep].astype(np.intp)),
-                DOOR_VENT_M_S,
-            )
+        p, day0 = lanes.params[rows], start_day + first_day
+        _facility_events(out, rows, p, (fseed, fac.seed), day0, n_days, n_grid, grid_dt)
     return out
+
+
+def _facility_events(
+    out: NDArray[np.float64],
+    rows: NDArray[np.intp],
+    p: NDArray[np.float64],
+    seeds: tuple[int, int],
+    day0: int,
+    n_days: int,
+    n_grid: int,
+    grid_dt: float,
+) -> None:
+    """Add one facility's events (its zone ``rows``, parameters ``p``) to ``out``.
+
+    Days ``-1 .. n_days - 1`` from absolute day ``day0``: the random draws day by day (each
+    day's own generator, in a fixed order), the arithmetic and the accumulation of all days
+    at once, in day order (the same sums, term by term, as day by day).
+    """
+    nz = rows.size
+    on = p[:, L.P_LON_H] * 3600.0
+    photo = p[:, L.P_PHOTO_H] * 3600.0
+    lam_day = DOOR_RATE_DAY_H * photo / 3600.0
+    lam_night = DOOR_RATE_NIGHT_H * (86400.0 - photo) / 3600.0
+    days = np.arange(-1, n_days)
+    jitter, amp_u, door_z, door_u, door_d, door_night = [], [], [], [], [], []
+    for d in days:
+        rng = np.random.default_rng(np.random.SeedSequence([*seeds, 2, day0 + int(d) + 10**6]))
+        jitter.append(rng.normal(0.0, 600.0, (nz, 3)))
+        amp_u.append(rng.uniform(0.1, 0.3, (nz, 3)))
+        z_day = np.repeat(np.arange(nz), rng.poisson(lam_day))
+        z_night = np.repeat(np.arange(nz), rng.poisson(lam_night))
+        door_z += [z_day, z_night]
+        door_u += [rng.uniform(0.0, 1.0, z_day.size), rng.uniform(0.0, 1.0, z_night.size)]
+        door_d.append(np.full(z_day.size + z_night.size, float(d)))
+        door_night += [np.zeros(z_day.size, dtype=bool), np.ones(z_night.size, dtype=bool)]
+    # irrigation pulses: (day, zone, event, grid offset)
+    t_ev = (
+        (days * 86400.0)[:, None, None]
+        + on[:, None]
+        + _IRR_FRACTIONS * photo[:, None]
+        + np.stack(jitter)
+    )
+    amp = np.stack(amp_u) * p[:, L.P_E_DESIGN, None]
+    offsets = np.arange(int(np.ceil(_IRR_LEN_S / grid_dt)) + 1)
+    gi = np.ceil(t_ev / grid_dt).astype(np.int64)[..., None] + offsets
+    lag = gi * grid_dt - t_ev[..., None]
+    ok = (lag < _IRR_LEN_S) & (gi >= 0) & (gi < n_grid)
+    lane = np.broadcast_to(rows[:, None, None], gi.shape)
+    vals = np.broadcast_to(amp[..., None], gi.shape) * np.exp(-lag / _IRR_TAU_S)
+    np.add.at(out[:, :, 0], (lane[ok].astype(np.intp), gi[ok].astype(np.intp)), vals[ok])
+    # door openings, day by day: the lights-on ones, then the lights-off ones
+    z = np.concatenate(door_z)
+    u = np.concatenate(door_u)
+    dd = np.concatenate(door_d) * 86400.0
+    night = np.concatenate(door_night)
+    t_door = np.where(
+        night,
+        dd + on[z] + photo[z] + u * (86400.0 - photo[z]),
+        dd + on[z] + u * photo[z],
+    )
+    idx = np.rint(t_door / grid_dt).astype(np.int64)
+    keep = (idx >= 0) & (idx < n_grid)
+    np.add.at(
+        out[:, :, 1], (rows[z[keep]].astype(np.intp), idx[keep].astype(np.intp)), DOOR_VENT_M_S
+    )

@@ -313,13 +313,16 @@ def run_numba(
     step_g = dt / grid_dt
     g_lo = int((k0 - kc0) * step_g)
     g_hi = int((k0 + n - 1 - kc0) * step_g) + 2
-    inputs = np.concatenate([WX[FAC][:, g_lo:g_hi], EV[:, g_lo:g_hi]], axis=2)
-    n_grid = inputs.shape[1]
+    wx, ev = WX[FAC[idx], g_lo:g_hi], EV[idx, g_lo:g_hi]  # the window only, in tile order
+    n_grid = wx.shape[1]
+    grid = np.empty((n_tiles, n_grid, _NIN, TILE))  # (n_grid * 5) rows per lane, tiled
+    grid[:, :, :3] = wx.reshape(n_tiles, TILE, n_grid, 3).transpose(0, 2, 3, 1)
+    grid[:, :, 3:] = ev.reshape(n_tiles, TILE, n_grid, 2).transpose(0, 2, 3, 1)
+    inp = grid.ravel()
     tiles = [
         _tiled(a, idx, n_tiles)
         for a in (P, PN, POL, S, M, LG, BUF.reshape(n_l, -1), np.zeros((n_l, _NX)))
     ]
-    inp = _tiled(inputs.reshape(n_l, -1), idx, n_tiles)  # (n_grid * 5) rows per lane
     rng = np.ascontiguousarray(RNG[idx])
     dl = _tiled(DEL, idx, n_tiles)
     gains = _tiled(GAINS, idx, n_tiles)
