@@ -15,8 +15,11 @@ process and side by side:
   ``--fleet-days`` (300 lanes, end to end).
 
 Half of the jobs use one seed and half another (two fleets in one run).  Facility-days
-count every job's evaluation.  The simulator never sets thread counts: run it alone on the
-core.  Prints a table; the last line is a JSON object (``speedup`` = shared / alone).
+count every job's evaluation; they are given per second of wall time (median of
+``--repeats``) and per CPU second of the process (``time.process_time``: less sensitive
+to the other processes of a shared machine).  The simulator never sets thread counts:
+run it alone on the core.  Prints a table; the last line is a JSON object (``speedup`` =
+shared / alone, wall time).
 """
 
 from __future__ import annotations
@@ -42,12 +45,19 @@ def _models(n: int) -> list[MLPPolicy]:
     return out
 
 
-def _timed(fn: Callable[[], object], repeats: int) -> tuple[float, object]:
-    times, out = [], None
+#: CPU seconds of this process per run, by case (the machine is shared: wall time is noisy).
+CPU: dict[str, float] = {}
+
+
+def _timed(name: str, fn: Callable[[], object], repeats: int) -> tuple[float, object]:
+    """Median wall seconds of ``repeats`` runs of ``fn`` and its last result (CPU in CPU)."""
+    times, cpu, out = [], [], None
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    CPU[name] = statistics.median(cpu)
     return statistics.median(times), out
 
 
@@ -81,16 +91,21 @@ def main() -> None:
         recs = evaluate([fac] * args.jobs, models, days=args.days, seed=seeds, start_day=10)
         return [r.as_dict() for r in recs]
 
-    t_one, _ = _timed(lambda: evaluate([fac], models[:1], days=args.days, seed=101), 1)
-    t_alone, rec_alone = _timed(alone, args.repeats)
+    t_one, _ = _timed("one", lambda: evaluate([fac], models[:1], days=args.days, seed=101), 1)
+    t_alone, rec_alone = _timed("alone", alone, args.repeats)
     t_shared, rec_shared = (
-        (float("nan"), rec_alone) if args.no_shared else _timed(shared, args.repeats)
+        (float("nan"), rec_alone) if args.no_shared else _timed("shared", shared, args.repeats)
     )
+    CPU.setdefault("shared", float("nan"))
     np.testing.assert_equal(rec_shared, rec_alone)  # the same metrics, bit for bit
     mlp = [models[0]] * len(fleet)
     oracle = [oracle_policy(f) for f in fleet]
-    t_mlp, _ = _timed(lambda: evaluate(fleet, mlp, days=args.fleet_days, seed=1), args.repeats)
-    t_orc, _ = _timed(lambda: evaluate(fleet, oracle, days=args.fleet_days, seed=1), 1)
+    t_mlp, _ = _timed(
+        "fleet_mlp", lambda: evaluate(fleet, mlp, days=args.fleet_days, seed=1), args.repeats
+    )
+    t_orc, _ = _timed(
+        "fleet_oracle", lambda: evaluate(fleet, oracle, days=args.fleet_days, seed=1), 1
+    )
 
     fd = args.jobs * args.days
     fleet_fd = len(fleet) * args.fleet_days
@@ -108,6 +123,22 @@ def main() -> None:
         (f"fleet 30 x {args.fleet_days:g} d, MLP", f"{fleet_fd / t_mlp:.0f} facility-days/s"),
         (f"fleet 30 x {args.fleet_days:g} d, oracle", f"{fleet_fd / t_orc:.0f} facility-days/s"),
     ]
+    per_cpu = {  # facility-days per CPU second of this process
+        "one": args.days / CPU["one"],
+        "alone": fd / CPU["alone"],
+        "shared": fd / CPU["shared"],
+        "fleet_mlp": fleet_fd / CPU["fleet_mlp"],
+        "fleet_oracle": fleet_fd / CPU["fleet_oracle"],
+    }
+    rows.append(
+        (
+            "per CPU second: one, alone, shared, fleet MLP, oracle",
+            ", ".join(f"{v:.0f}" for v in per_cpu.values()),
+        )
+    )
+    rows.append(
+        ("    shared / alone per CPU second", f"{per_cpu['shared'] / per_cpu['alone']:.2f}x")
+    )
     width = max(len(r[0]) for r in rows)
     for name, value in rows:
         print(f"{name:<{width}}  {value}")
@@ -120,6 +151,7 @@ def main() -> None:
                 "speedup": round(t_alone / t_shared, 2),
                 "fleet_mlp_facility_days_per_s": round(fleet_fd / t_mlp, 1),
                 "fleet_oracle_facility_days_per_s": round(fleet_fd / t_orc, 1),
+                "per_cpu_s": {k: round(v, 1) for k, v in per_cpu.items()},
                 "jobs": args.jobs,
                 "days": args.days,
                 "fleet_days": args.fleet_days,
