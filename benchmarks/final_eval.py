@@ -20,6 +20,11 @@ count every job's evaluation; they are given per second of wall time (median of
 to the other processes of a shared machine).  The simulator never sets thread counts:
 run it alone on the core.  Prints a table; the last line is a JSON object (``speedup`` =
 shared / alone, wall time).
+
+Measured 2026-12-17 at commit b295208 (2 cores, load average 9-11): 8 jobs x 180 d at one
+facility alone 80, shared 129 facility-days/s (1.61x; per CPU second 226 and 363, 1.60x);
+814e08f's ``hierfedcea`` with ``--no-shared`` right before: alone 205 per CPU second.
+See docs/performance.md, "The evaluation path".
 """
 
 from __future__ import annotations

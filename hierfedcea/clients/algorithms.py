@@ -62,6 +62,7 @@ __all__ = [
     "TrainRound",
     "local_data",
     "prepare_plan",
+    "round_evaluation_metrics",
     "trainer_for",
 ]
 
@@ -226,6 +227,11 @@ def prepare_plan(cfg: RunConfig, index: int, steps: int | None = None) -> None:
     """
     steps = cfg.training.local_steps if steps is None else steps
     _plan(cfg, tier_map_for(cfg), _planning_examples(cfg, index), steps)
+
+
+def round_evaluation_metrics(evals: Mapping[str, float]) -> dict[str, float]:
+    """The per-round evaluation's reply metrics (``eval.<name>``) from closed-loop ``evals``."""
+    return {f"eval.{k}": evals[k] for k in ROUND_METRICS if k in evals}
 
 
 @dataclass
@@ -461,8 +467,13 @@ class TieredClient:
         result, extra_records = self.local_round(call, trainer, begun.fs, begun.received)
         return self.finish_train(begun, result, state_arrays(trainer.model), extra_records)
 
-    def begin_train(self, call: Call) -> TrainRound:
-        """A TRAIN message up to the local round: state, received tiers, per-round evaluation."""
+    def begin_train(self, call: Call, evaluate: bool = True) -> TrainRound:
+        """A TRAIN message up to the local round: state, received tiers, per-round evaluation.
+
+        ``evaluate=False`` leaves the per-round evaluation to the caller (a bundle simulates
+        every job's at once: :func:`round_evaluation_metrics` of
+        :func:`~hierfedcea.clients.facility.evaluate_models` on :meth:`deployed`).
+        """
         t0 = time.perf_counter()
         fs = call.load_state()
         received = received_parameters(call.msg.content.array_records["arrays"])
@@ -473,7 +484,7 @@ class TieredClient:
         operated = self._full(call, fs, received) if call.cfg.testbed.data == "on-policy" else None
         self.round_data(call, fs, operated)  # sets call.data: the round's window
         metrics: dict[str, float] = {}
-        if call.cfg.eval.round_hours > 0:
+        if evaluate and call.cfg.eval.round_hours > 0:
             deployed = self.deployed(call, fs, received)
             evals = evaluate_model(
                 call.cfg,
@@ -483,7 +494,7 @@ class TieredClient:
                 start_day=call.cfg.eval.round_start_day,
                 final=False,
             )
-            metrics.update({f"eval.{k}": evals[k] for k in ROUND_METRICS if k in evals})
+            metrics.update(round_evaluation_metrics(evals))
         return TrainRound(call, t0, fs, received, self._full(call, fs, received), metrics)
 
     def finish_train(

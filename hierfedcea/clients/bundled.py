@@ -7,7 +7,8 @@ uses the plain tiered round (HierFedCEA, FedAvg, FedProx, FedPer, Local-Only, th
 aggregators) run in one :func:`~hierfedcea.training.batched.train_batched` call:
 
 1. every such job's :meth:`~hierfedcea.clients.algorithms.TieredClient.begin_train` (state,
-   received tiers, per-round evaluation);
+   received tiers), then every job's per-round evaluation in one closed-loop simulation
+   (:func:`~hierfedcea.clients.facility.evaluate_models`, each job as its own would be);
 2. one batched local round, each job with its own trainer settings, data, random source
    (the one its one-job round would use), ledger and proximal reference;
 3. every job's :meth:`~hierfedcea.clients.algorithms.TieredClient.finish_train` (local tier,
@@ -40,7 +41,14 @@ from flwr.common.constant import ErrorCode
 from flwr.supercore import log
 
 from hierfedcea.bundle import job_message, pack, unpack
-from hierfedcea.clients.algorithms import Call, FinalEvaluation, TieredClient, local_data
+from hierfedcea.clients.algorithms import (
+    Call,
+    FinalEvaluation,
+    TieredClient,
+    TrainRound,
+    local_data,
+    round_evaluation_metrics,
+)
 from hierfedcea.clients.facility import evaluate_model, evaluate_models, train_generator
 from hierfedcea.privacy.noise import RandomSource
 from hierfedcea.training import LocalTrainer
@@ -121,7 +129,13 @@ def _begin_all(
 
 def _train_together(jobs: dict[int, tuple[Call, TieredClient]]) -> dict[int, Outcome]:
     """Begin every job, run their local rounds in one batched call, finish every job."""
-    out, begun = _begin_all(jobs, lambda algorithm, call: algorithm.begin_train(call))
+    out, begun = _begin_all(jobs, lambda algorithm, call: algorithm.begin_train(call, False))
+    try:  # every job's per-round evaluation in one simulation (each as its own would be)
+        _evaluate_rounds(begun)
+    except Exception:  # find the faulty job: each on its own path
+        for job, (algorithm, round_, _) in begun.items():
+            out[job] = _guarded(job, partial(algorithm.train, round_.call))
+        return out
     specs = []
     for algorithm, round_, _ in begun.values():
         call = round_.call
@@ -162,6 +176,21 @@ def _train_together(jobs: dict[int, tuple[Call, TieredClient]]) -> dict[int, Out
             ),
         )
     return out
+
+
+def _evaluate_rounds(begun: dict[int, tuple[TieredClient, TrainRound, float]]) -> None:
+    """Add the per-round evaluation to each begun round's metrics (one call per horizon)."""
+    groups: dict[tuple[float, int], list[tuple[TieredClient, TrainRound]]] = {}
+    for algorithm, round_, _ in begun.values():
+        ev = round_.call.cfg.eval
+        if ev.round_hours > 0:
+            horizon = (ev.round_hours / 24.0, ev.round_start_day)
+            groups.setdefault(horizon, []).append((algorithm, round_))
+    for (days, start_day), rounds in groups.items():
+        runs = [(r.call.cfg, r.call.index, a.deployed(r.call, r.fs, r.received)) for a, r in rounds]
+        results = evaluate_models(runs, days=days, start_day=start_day, final=False)
+        for (_, r), evals in zip(rounds, results, strict=True):
+            r.metrics.update(round_evaluation_metrics(evals))
 
 
 def train_bundle(msg: Message, context: Context, resolve: Resolve) -> RecordDict:

@@ -174,18 +174,25 @@ def test_a_job_whose_trainer_cannot_be_built_fails_alone(tmp_path, monkeypatch) 
     assert sorted(trained.values()) == [[0, 0, 0], [3, 3, 3]]
 
 
-def test_a_failing_shared_final_evaluation_falls_back_to_each_jobs(tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+@pytest.mark.parametrize("final", [True, False])  # the final or the per-round evaluations
+def test_a_failing_shared_evaluation_falls_back_to_each_jobs(tmp_path, monkeypatch, final) -> None:  # type: ignore[no-untyped-def]
     jobs = JOBS[2:4]
     _run(tmp_path / "plain", bundle=False, jobs=jobs)
     shared = []
+    original = bundled.evaluate_models
 
     def broken(runs, **kwargs):  # type: ignore[no-untyped-def]
+        if kwargs["final"] != final:
+            return original(runs, **kwargs)
         shared.append(len(runs))
         raise RuntimeError("no sharing today")
 
     monkeypatch.setattr(bundled, "evaluate_models", broken)
     _run(tmp_path / "bundled", bundle=True, jobs=jobs)
-    assert shared == [len(jobs)] * 3  # one shared call per facility was tried
+    # one shared call per facility (and round) was tried, of every job
+    assert shared == [len(jobs)] * 3 * (1 if final else 3)
     for directory in _job_dirs(tmp_path / "plain"):
         other = tmp_path / "bundled" / directory.name
         _close(read_final(directory), read_final(other), directory.name)
+        for ra, rb in zip(read_rounds(directory), read_rounds(other), strict=True):
+            _close(ra["facilities"], rb["facilities"], f"{directory.name} round {ra['round']}")
