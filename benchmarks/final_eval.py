@@ -11,6 +11,8 @@ process and side by side:
 * ``shared``: all ``--jobs`` models in one call (lanes = jobs x zones, each job with its
   own seed), what the bundled message does now; the metrics are checked bit for bit
   equal to the ``alone`` ones;
+* the per-round evaluation (6 h, every round, its preparation cached): 20 rounds of the
+  same jobs, alone and shared;
 * for reference, the 30-facility fleet under one MLP and under the oracle over
   ``--fleet-days`` (300 lanes, end to end).
 
@@ -23,7 +25,8 @@ shared / alone, wall time).
 
 Measured 2026-12-17 at commit b295208 (2 cores, load average 9-11): 8 jobs x 180 d at one
 facility alone 80, shared 129 facility-days/s (1.61x; per CPU second 226 and 363, 1.60x);
-814e08f's ``hierfedcea`` with ``--no-shared`` right before: alone 205 per CPU second.
+814e08f's ``hierfedcea`` with ``--no-shared`` right before: alone 205 per CPU second.  At
+1c8b72d (load 10-12): shared / alone 1.65x per CPU second; per-round evaluations 1.55x.
 See docs/performance.md, "The evaluation path".
 """
 
@@ -102,6 +105,20 @@ def main() -> None:
         (float("nan"), rec_alone) if args.no_shared else _timed("shared", shared, args.repeats)
     )
     CPU.setdefault("shared", float("nan"))
+    # the per-round evaluation (6 h, prepared once and cached): 20 rounds of every job
+    round_days = 0.25
+
+    def rounds_alone() -> None:
+        for _ in range(20):
+            for m, s in zip(models, seeds, strict=True):
+                evaluate([fac], [m], days=round_days, seed=s, start_day=10)
+
+    def rounds_shared() -> None:
+        for _ in range(20):
+            evaluate([fac] * args.jobs, models, days=round_days, seed=seeds, start_day=10)
+
+    t_ralone, _ = _timed("rounds_alone", rounds_alone, 1)
+    t_rshared = float("nan") if args.no_shared else _timed("rounds_shared", rounds_shared, 1)[0]
     np.testing.assert_equal(rec_shared, rec_alone)  # the same metrics, bit for bit
     mlp = [models[0]] * len(fleet)
     oracle = [oracle_policy(f) for f in fleet]
@@ -125,6 +142,10 @@ def main() -> None:
             f"{fd / t_shared:.0f} facility-days/s ({t_shared:.1f} s)",
         ),
         ("    shared / alone (same run, metrics bit-equal)", f"{t_alone / t_shared:.2f}x"),
+        (
+            f"per-round 6 h x {args.jobs} jobs x 20 rounds: alone, shared",
+            f"{t_ralone:.2f} s, {t_rshared:.2f} s ({t_ralone / t_rshared:.2f}x)",
+        ),
         (f"fleet 30 x {args.fleet_days:g} d, MLP", f"{fleet_fd / t_mlp:.0f} facility-days/s"),
         (f"fleet 30 x {args.fleet_days:g} d, oracle", f"{fleet_fd / t_orc:.0f} facility-days/s"),
     ]
@@ -154,6 +175,7 @@ def main() -> None:
                 "alone_facility_days_per_s": round(fd / t_alone, 1),
                 "shared_facility_days_per_s": round(fd / t_shared, 1),
                 "speedup": round(t_alone / t_shared, 2),
+                "round_eval_speedup": round(t_ralone / t_rshared, 2),
                 "fleet_mlp_facility_days_per_s": round(fleet_fd / t_mlp, 1),
                 "fleet_oracle_facility_days_per_s": round(fleet_fd / t_orc, 1),
                 "per_cpu_s": {k: round(v, 1) for k, v in per_cpu.items()},
