@@ -130,12 +130,15 @@ def _begin_all(
 def _train_together(jobs: dict[int, tuple[Call, TieredClient]]) -> dict[int, Outcome]:
     """Begin every job, run their local rounds in one batched call, finish every job."""
     out, begun = _begin_all(jobs, lambda algorithm, call: algorithm.begin_train(call, False))
+    t0 = time.perf_counter()
     try:  # every job's per-round evaluation in one simulation (each as its own would be)
         _evaluate_rounds(begun)
     except Exception:  # find the faulty job: each on its own path
         for job, (algorithm, round_, _) in begun.items():
             out[job] = _guarded(job, partial(algorithm.train, round_.call))
         return out
+    eval_share = (time.perf_counter() - t0) / max(len(begun), 1)  # in each job's own time
+    begun = {job: (a, r, begin_s + eval_share) for job, (a, r, begin_s) in begun.items()}
     specs = []
     for algorithm, round_, _ in begun.values():
         call = round_.call
