@@ -16,18 +16,14 @@ or written is skipped: the data are built as before.
 from __future__ import annotations
 
 import functools
-import hashlib
-import json
 import os
-import tempfile
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from numpy.typing import NDArray
 
-from hierfedcea.caches import node_cache_dir
+from hierfedcea.caches import disk_arrays, node_cache_dir
 
 __all__ = ["CACHE_VERSION", "cached_arrays", "data_cache_dir"]
 
@@ -59,21 +55,5 @@ def cached_arrays(
     key: Mapping[str, Any], build: Callable[[], dict[str, NDArray[Any]]]
 ) -> dict[str, NDArray[Any]]:
     """The arrays ``build()`` returns for ``key`` (JSON-able), from the disk cache if there."""
-    name = hashlib.sha256(json.dumps(dict(key), sort_keys=True).encode()).hexdigest()[:32]
-    path = data_cache_dir() / f"{name}.npz"
-    try:
-        with np.load(path) as f:
-            return {k: f[k] for k in f.files}
-    except (OSError, ValueError):
-        pass
-    arrays = build()
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-        savez: Any = np.savez
-        with os.fdopen(fd, "wb") as f:
-            savez(f, **arrays)
-        os.replace(tmp, path)
-    except OSError:
-        pass
-    return arrays
+    found: dict[str, NDArray[Any]] = disk_arrays(data_cache_dir(), key, build)
+    return found

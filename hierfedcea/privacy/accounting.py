@@ -33,7 +33,9 @@ guarantee and is listed first everywhere.
 Cost
 ----
 Called every round by every client, so the work is cached by exact arguments: the per-step
-RDP vector per ``(q, z)`` (an RDP epsilon then costs ~0.2 ms), the one-step and the latest
+RDP vector per ``(q, z)`` (:mod:`hierfedcea.privacy.rdp_steps`: in the process and on the
+node's disk, shared by every worker), the RDP of a ledger's closed segments (so a round adds
+one vector; an RDP epsilon then costs ~0.2 ms), the one-step and the latest
 composed PLD per ``(q, z)`` (a new round adds one convolution, 3-25 ms per mechanism on
 this project's settings) and every final epsilon.
 The PLD uses a value discretisation of 1e-3 (dp-accounting's default is 1e-4): pessimistic
@@ -61,6 +63,7 @@ from dp_accounting.rdp import rdp_privacy_accountant as rdp_lib
 from hierfedcea.errors import ConfigError
 from hierfedcea.privacy.config import ACCOUNTANTS
 from hierfedcea.privacy.ledger import PrivacyLedger, Segments, check_segments
+from hierfedcea.privacy.rdp_steps import RDP_ORDERS, rdp_step
 
 __all__ = [
     "JOINT",
@@ -78,12 +81,6 @@ __all__ = [
 
 #: Name of the joint mechanism in reports.
 JOINT = "joint"
-#: RDP orders: dp-accounting's defaults from 1.5 up. Its series for the fractional orders
-#: 1.1-1.4 does not converge at small noise multipliers (it then drops them itself, logging a
-#: warning per order and per call); the epsilon bound is a minimum over orders, so a subset
-#: of orders is still a valid bound, and those orders only matter for epsilons far above any
-#: this project uses.
-RDP_ORDERS: tuple[float, ...] = tuple(float(a) for a in rdp_lib.DEFAULT_RDP_ORDERS if a >= 1.5)
 #: PLD value discretisation interval (see the module docstring).
 PLD_DISCRETIZATION = 1e-3
 
@@ -108,13 +105,36 @@ def dp_event(noise_multiplier: float, segments: Iterable[tuple[float, int]]) -> 
 
 
 # ---------------------------------------------------------------------------- cached cores
-@lru_cache(maxsize=1024)
-def _rdp_step(q: float, z: float) -> np.ndarray:
-    acc = rdp_lib.RdpAccountant(orders=RDP_ORDERS)
-    acc.compose(dp_event(z, ((q, 1),)))
-    vec = np.asarray(acc.rdp, dtype=np.float64)
+_rdp_step = rdp_step  # per (q, z), in the process and on the node's disk
+
+
+@lru_cache(maxsize=8192)
+def _rdp_closed(z: float, segments: Segments) -> np.ndarray:
+    """RDP of ``segments`` at multiplier z, summed left to right from zero.
+
+    Keyed by a ledger's closed segments (all but its last, which grows every round), so a
+    new round costs one addition; the sum is the same left fold whether cached or not.
+    """
+    if not segments:
+        return np.zeros(len(RDP_ORDERS))
+    if len(segments) > 256:  # no deep recursion: the same fold, uncached
+        rdp = np.zeros(len(RDP_ORDERS))
+        for q, steps in segments:
+            rdp = rdp + steps * _rdp_step(q, z)
+        return rdp
+    q, steps = segments[-1]
+    vec: np.ndarray = _rdp_closed(z, segments[:-1]) + steps * _rdp_step(q, z)
     vec.setflags(write=False)
     return vec
+
+
+def _rdp(z: float, segments: Segments) -> np.ndarray:
+    """RDP of ``segments`` at multiplier z (``sum(steps * step_rdp)`` from zero, in order)."""
+    if not segments:
+        return np.zeros(len(RDP_ORDERS))
+    q, steps = segments[-1]
+    total: np.ndarray = _rdp_closed(z, segments[:-1]) + steps * _rdp_step(q, z)
+    return total
 
 
 @lru_cache(maxsize=64)
@@ -163,8 +183,7 @@ def _epsilon(z: float, segments: Segments, delta: float, accountant: str) -> flo
     if z == 0.0:
         return math.inf
     if accountant == "rdp":
-        rdp = sum((steps * _rdp_step(q, z) for q, steps in segments), np.zeros(len(RDP_ORDERS)))
-        return float(rdp_lib.compute_epsilon(RDP_ORDERS, rdp, delta)[0])
+        return float(rdp_lib.compute_epsilon(RDP_ORDERS, _rdp(z, segments), delta)[0])
     if all(q == 1.0 for q, _ in segments):
         total = sum(steps for _, steps in segments)
         return float(dp_accounting.get_epsilon_gaussian(z / math.sqrt(total), delta))
