@@ -74,4 +74,6 @@ def configure_app_logging() -> None:
     """Apply this module's policy in the current process (idempotent)."""
     drop_import_time_root_handler()
     _add_once(logging.getLogger("flwr"), _DropFlowerShutdown)
-    logging.getLogger("absl").setLevel(logging.ERROR)
+    absl = logging.getLogger("absl")
+    if absl.level != logging.ERROR:  # setLevel clears every logger's cache: once, not per job
+        absl.setLevel(logging.ERROR)

@@ -200,7 +200,10 @@ def planning_examples(call: Call) -> int:
     return _planning_examples(call.cfg, call.index)
 
 
+@lru_cache(maxsize=1024)
 def _planning_examples(cfg: RunConfig, index: int) -> int:
+    # a pure function of the job and facility, asked for several times a round (every
+    # ``plan``): on-policy data would rebuild the seed window each time
     cs = cfg.coldstart
     days = min(cs.days_per_round, cfg.fleet.data_days) if index == cs.facility else None
     if cfg.testbed.data == "on-policy":

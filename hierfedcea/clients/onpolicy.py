@@ -102,7 +102,16 @@ class Window:
 
     def with_day(self, day: int, data: Dataset) -> Window:
         """The window with day ``day``'s samples replaced by ``data``'s."""
-        keep = self.day != day
+        return self._joined(self.day != day, day, data)
+
+    def advance(self, day: int, data: Dataset, days: int) -> Window:
+        """``self.with_day(day, data).last(days, day)`` in one pass (one copy, not two)."""
+        return self._joined(
+            (self.day != day) & (self.day > day - days) & (self.day <= day), day, data
+        )
+
+    def _joined(self, keep: NDArray[np.bool_], day: int, data: Dataset) -> Window:
+        """The samples ``keep`` selects, then ``data``'s as day ``day``'s."""
         return Window(
             np.concatenate([self.X[keep], data.X.astype(np.float32)]),
             np.concatenate([self.Y[keep], data.Y.astype(np.float32)]),
@@ -193,8 +202,7 @@ def collect(
     else:
         window = load_window(store, cfg, index, history_days)
     day = collection_day(cfg, server_round)
-    window = window.with_day(day, _day_data(cfg, index, day, deployed))
-    window = window.last(cfg.testbed.window_days, day)
+    window = window.advance(day, _day_data(cfg, index, day, deployed), cfg.testbed.window_days)
     store.save_arrays(ENTRY, {"X": window.X, "Y": window.Y, "day": window.day})
     return window
 

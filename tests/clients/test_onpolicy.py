@@ -97,3 +97,23 @@ def test_credible_rounds_train_on_the_window_and_the_ledger_counts_each_rounds_r
         assert {round(q, 12) for q, _ in ledger.segments} == rates
         store = FacilityStore(tmp_path / "facility-store", fid, "hierfedcea-full-seed0")
         assert onpolicy.load_window(store, cfg, node - 1).days == (3, 4)  # rounds 2 and 3
+
+
+@pytest.mark.parametrize(("day", "days"), [(12, 3), (11, 3), (13, 1), (9, 10)])
+def test_advance_is_with_day_then_last(day: int, days: int) -> None:
+    """One pass equals the two it replaces: same samples, same order, for any day and W."""
+    rng = np.random.default_rng(0)
+    n = 60
+    old = onpolicy.Window(
+        rng.random((n, 7), dtype=np.float32),
+        rng.random((n, 3), dtype=np.float32),
+        np.repeat(np.arange(8, 14, dtype=np.int64), 10),  # days 8..13 (some after `day`)
+    )
+    new = onpolicy.Dataset(
+        rng.random((7, 7)), rng.random((7, 3)), np.zeros(7), np.zeros(7, dtype=np.int64), "d"
+    )
+    expected = old.with_day(day, new).last(days, day)
+    got = old.advance(day, new, days)
+    for a, b in ((got.X, expected.X), (got.Y, expected.Y), (got.day, expected.day)):
+        assert a.dtype == b.dtype
+        np.testing.assert_array_equal(a, b)
