@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import hashlib
 import json
 import os
 import pstats
@@ -37,6 +38,8 @@ import tempfile
 import time
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 #: component -> entry functions (file suffix, function name), inclusive time.
 COMPONENTS: dict[str, tuple[tuple[str, str], ...]] = {
@@ -67,6 +70,8 @@ COMPONENTS: dict[str, tuple[tuple[str, str], ...]] = {
     "bundle pack/unpack": (("hierfedcea/bundle.py", "pack"), ("hierfedcea/bundle.py", "unpack")),
 }
 
+#: The accounting workload: facilities, multipliers per facility, rounds.
+WORKLOAD = (30, 8, 40)
 METHODS = ("fedavg", "hierfedcea", "scaffold", "perfedavg", "local")
 PRIVACY = ("sample", "clip-only")
 
@@ -111,11 +116,12 @@ def measure(
     hook = "train_bundle"  # the ClientApp's bundled-train handler, timed in place
     handler = getattr(client_app_module, hook)
     out: dict[str, Any] = {"protocol": protocol, "jobs": len(entries), "rounds": rounds}
+    replies = hashlib.sha256()
     with tempfile.TemporaryDirectory() as tmp:
         for profiled in (False, True):
             spent: list[float] = []
             prof = cProfile.Profile() if profiled else None
-            timed = _timed(handler, spent, prof)
+            timed = _timed(handler, spent, prof, replies)
             run = with_overrides(base, {"output-dir": f"{tmp}/{int(profiled)}"})
             grid = InProcessGrid(client_app, facilities, run_config=to_run_config(run))
             setattr(client_app_module, hook, timed)
@@ -126,6 +132,7 @@ def measure(
             per = 1000.0 / (len(spent) * len(entries))  # ms per job facility-round
             if prof is None:
                 out["job_round_ms"] = sum(spent) * per
+                out["replies_sha256"] = replies.hexdigest()
             else:
                 stats = pstats.Stats(prof)
                 if profile_out:
@@ -136,7 +143,20 @@ def measure(
     return out
 
 
-def _timed(handler: Any, spent: list[float], prof: cProfile.Profile | None) -> Any:
+def _digest(content: Any, digest: Any) -> None:
+    """Feed a bundled reply's arrays and metrics (not its timings) into ``digest``."""
+    for key in sorted(content.keys()):
+        record = content[key]
+        digest.update(key.encode())
+        if hasattr(record, "to_numpy_ndarrays"):
+            for name in sorted(record.keys()):
+                digest.update(name.encode() + record[name].numpy().tobytes())
+        else:
+            items = sorted((k, v) for k, v in record.items() if "seconds" not in k)
+            digest.update(repr(items).encode())
+
+
+def _timed(handler: Any, spent: list[float], prof: cProfile.Profile | None, digest: Any) -> Any:
     """``handler`` timed (CPU) into ``spent`` from round 2 on, under ``prof`` if given."""
 
     def timed(*args: Any) -> Any:
@@ -145,7 +165,10 @@ def _timed(handler: Any, spent: list[float], prof: cProfile.Profile | None) -> A
             prof.enable()
         c = time.process_time()
         try:
-            return handler(*args)
+            out = handler(*args)
+            if prof is None:
+                _digest(out, digest)
+            return out
         finally:
             if keep:
                 spent.append(time.process_time() - c)
@@ -153,6 +176,45 @@ def _timed(handler: Any, spent: list[float], prof: cProfile.Profile | None) -> A
                 prof.disable()
 
     return timed
+
+
+def accounting_workload(facilities: int, multipliers: int, rounds: int) -> dict[str, Any]:
+    """dp-accounting curve computations of a worker's per-round epsilons over a run.
+
+    ``facilities x multipliers`` ledgers (a facility's jobs' joint and tier multipliers),
+    each asking ``epsilon`` every round, its rate changing every second round as an
+    on-policy window's does.  dp-accounting's per-order series is replaced by a cheap stand-in
+    that counts its calls (each real one costs 30-110 ms here): the count is the work.
+    """
+    from dp_accounting.rdp import rdp_privacy_accountant as rdp_lib
+
+    from hierfedcea.privacy import accounting
+
+    calls = [0]
+    real = rdp_lib._compute_rdp_poisson_subsampled_gaussian
+
+    def stand_in(q: float, noise_multiplier: float, orders: Any) -> Any:
+        calls[0] += 1
+        return q * np.asarray(orders, dtype=float) / noise_multiplier**2
+
+    assert os.environ.get("HIERFEDCEA_RDP_CACHE"), "stand-in curves must not reach a real cache"
+    rdp_lib._compute_rdp_poisson_subsampled_gaussian = stand_in
+    t0 = time.perf_counter()
+    segments: dict[tuple[int, int], list[tuple[float, int]]] = {}
+    try:
+        for r in range(rounds):
+            for f in range(facilities):
+                q = 64.0 / (10_000 + 7 * f + r // 2)
+                for m in range(multipliers):
+                    segs = segments.setdefault((f, m), [])
+                    if segs and segs[-1][0] == q:
+                        segs[-1] = (q, segs[-1][1] + 5)
+                    else:
+                        segs.append((q, 5))
+                    accounting.epsilon(0.8 + 0.1 * m + 0.01 * f, segs, delta=1e-5)
+    finally:
+        rdp_lib._compute_rdp_poisson_subsampled_gaussian = real
+    return {"curves": calls[0], "wall_s": time.perf_counter() - t0}
 
 
 def _round(msg: Any) -> int:
@@ -177,17 +239,32 @@ def _table(results: dict[str, dict[str, Any]]) -> None:
             print(f"{'  ' + name + ' (profiled)':36s}" + "".join(f"{v:14.2f}" for v in row))
 
 
-def _child(args: argparse.Namespace, pythonpath: str | None) -> dict[str, Any]:
+def _child(args: argparse.Namespace, pythonpath: str, *extra: str, rdp: str = "") -> Any:
     env = dict(os.environ)
-    if pythonpath:
-        env["PYTHONPATH"] = pythonpath
-    cmd = [sys.executable, __file__, "--rounds", str(args.rounds)]
-    cmd += ["--facilities", str(args.facilities), "--protocols", args.protocols, "--json-only"]
+    env["PYTHONPATH"] = pythonpath
+    # a fresh RDP disk cache (cold, as a first reproduction), unless one is given to share
+    env["HIERFEDCEA_RDP_CACHE"] = rdp or tempfile.mkdtemp(prefix="rdp-")
+    cmd = [sys.executable, __file__, "--rounds", str(args.rounds), "--json-only", *extra]
+    cmd += ["--facilities", str(args.facilities), "--protocols", args.protocols]
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
     if done.returncode != 0:
         raise SystemExit(f"{cmd} failed:\n{done.stderr[-4000:]}")
-    result: dict[str, Any] = json.loads(done.stdout.strip().splitlines()[-1])
-    return result
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _workloads(args: argparse.Namespace, here: str, against: str) -> dict[str, Any]:
+    """Curve computations of the accounting workload: against, this cold, this warm."""
+    out = {"against": _child(args, against, "--workload")}
+    shared = tempfile.mkdtemp(prefix="rdp-")  # two workers of one machine, one after the other
+    out["this_cold"] = _child(args, here, "--workload", rdp=shared)
+    out["this_warm"] = _child(args, here, "--workload", rdp=shared)
+    print(
+        f"\naccounting workload ({WORKLOAD[0]} facilities x {WORKLOAD[1]} multipliers x "
+        f"{WORKLOAD[2]} rounds, rate changing every 2 rounds): dp-accounting curves computed: "
+        f"against {out['against']['curves']}, this {out['this_cold']['curves']} (cold disk), "
+        f"{out['this_warm']['curves']} (a second worker, warm disk)"
+    )
+    return out
 
 
 def main() -> None:
@@ -198,9 +275,13 @@ def main() -> None:
     parser.add_argument("--against", default=None, help="a checkout to compare with")
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--profile-out", default=None, help="write <protocol>.prof here")
+    parser.add_argument("--workload", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--json-only", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     protocols = [p for p in args.protocols.split(",") if p]
+    if args.workload:
+        print(json.dumps(accounting_workload(*WORKLOAD)))
+        return
     if args.against is None:
         import hierfedcea
 
@@ -211,10 +292,12 @@ def main() -> None:
         print(json.dumps(found))
         return
     here = str(Path(__file__).resolve().parents[1])
+    against = str(Path(args.against).resolve())
+    workloads = _workloads(args, here, against)
     runs: dict[str, list[dict[str, Any]]] = {"this": [], "against": []}
     for _ in range(args.repeats):  # alternate, so that load changes hit both alike
         runs["this"].append(_child(args, here))
-        runs["against"].append(_child(args, str(Path(args.against).resolve())))
+        runs["against"].append(_child(args, against))
 
     def best(label: str) -> dict[str, Any]:  # the least loaded repeat of each protocol
         return {
@@ -228,8 +311,18 @@ def main() -> None:
         for p in protocols
     }
     for p, r in ratios.items():
-        print(f"{p}: this / against = {r:.3f} per job facility-round")
-    print(json.dumps({"ratio": ratios, "this": results["this"], "against": results["against"]}))
+        same = results["this"][p]["replies_sha256"] == results["against"][p]["replies_sha256"]
+        print(f"{p}: this / against = {r:.3f} per job facility-round; replies identical: {same}")
+    print(
+        json.dumps(
+            {
+                "ratio": ratios,
+                "this": results["this"],
+                "against": results["against"],
+                "accounting_workload": workloads,
+            }
+        )
+    )
 
 
 if __name__ == "__main__":
