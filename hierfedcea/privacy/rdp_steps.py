@@ -79,7 +79,7 @@ def rdp_step(q: float, z: float) -> np.ndarray:
         "z": float(z).hex(),
     }
     found = disk_arrays(rdp_cache_dir(), key, lambda: {"rdp": compute_rdp_step(q, z)})
-    vec = np.asarray(found["rdp"], dtype=np.float64)
+    vec = np.asarray(found.get("rdp", ()), dtype=np.float64)
     if vec.shape != (len(RDP_ORDERS),):  # a damaged entry: not this key's curve
         vec = compute_rdp_step(q, z)
     vec.setflags(write=False)

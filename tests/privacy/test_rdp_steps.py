@@ -80,7 +80,11 @@ def test_a_damaged_entry_still_gives_the_curve() -> None:
     np.savez(entry, rdp=np.zeros(3))  # a wrong shape
     rdp_steps.rdp_step.cache_clear()
     np.testing.assert_array_equal(rdp_steps.rdp_step(q, z), expected)
-    entry.write_bytes(b"not an npz")
+    for damage in (b"not an npz", entry.read_bytes()[:40], b""):  # junk, a torn write
+        entry.write_bytes(damage)
+        rdp_steps.rdp_step.cache_clear()
+        np.testing.assert_array_equal(rdp_steps.rdp_step(q, z), expected)
+    np.savez(entry, other=expected)  # no curve in it
     rdp_steps.rdp_step.cache_clear()
     np.testing.assert_array_equal(rdp_steps.rdp_step(q, z), expected)
 
