@@ -116,7 +116,7 @@ def measure(
     hook = "train_bundle"  # the ClientApp's bundled-train handler, timed in place
     handler = getattr(client_app_module, hook)
     out: dict[str, Any] = {"protocol": protocol, "jobs": len(entries), "rounds": rounds}
-    replies = hashlib.sha256()
+    replies: list[str] = []
     with tempfile.TemporaryDirectory() as tmp:
         for profiled in (False, True):
             spent: list[float] = []
@@ -132,7 +132,8 @@ def measure(
             per = 1000.0 / (len(spent) * len(entries))  # ms per job facility-round
             if prof is None:
                 out["job_round_ms"] = sum(spent) * per
-                out["replies_sha256"] = replies.hexdigest()
+                joined = "".join(sorted(replies)).encode()
+                out["replies_sha256"] = hashlib.sha256(joined).hexdigest()
             else:
                 stats = pstats.Stats(prof)
                 if profile_out:
@@ -143,8 +144,13 @@ def measure(
     return out
 
 
-def _digest(content: Any, digest: Any) -> None:
-    """Feed a bundled reply's arrays and metrics (not its timings) into ``digest``."""
+def _digest(content: Any, digests: list[str]) -> None:
+    """Add the digest of a bundled reply's arrays and metrics (not its timings) to ``digests``.
+
+    The run's digest is that of the sorted list: the order in which the facilities' messages
+    are answered is not part of a reply (it varies with ``PYTHONHASHSEED``).
+    """
+    digest = hashlib.sha256()
     for key in sorted(content.keys()):
         record = content[key]
         digest.update(key.encode())
@@ -154,9 +160,12 @@ def _digest(content: Any, digest: Any) -> None:
         else:
             items = sorted((k, v) for k, v in record.items() if "seconds" not in k)
             digest.update(repr(items).encode())
+    digests.append(digest.hexdigest())
 
 
-def _timed(handler: Any, spent: list[float], prof: cProfile.Profile | None, digest: Any) -> Any:
+def _timed(
+    handler: Any, spent: list[float], prof: cProfile.Profile | None, digests: list[str]
+) -> Any:
     """``handler`` timed (CPU) into ``spent`` from round 2 on, under ``prof`` if given."""
 
     def timed(*args: Any) -> Any:
@@ -167,7 +176,7 @@ def _timed(handler: Any, spent: list[float], prof: cProfile.Profile | None, dige
         try:
             out = handler(*args)
             if prof is None:
-                _digest(out, digest)
+                _digest(out, digests)
             return out
         finally:
             if keep:
