@@ -22,6 +22,14 @@ Usage: ``python benchmarks/facility_round.py [--rounds 4] [--facilities 2]
 [--protocols paper,credible] [--against DIR] [--repeats 1]``
 
 Prints the per-component table and, last, a JSON line.
+
+Measured (2 facilities, ``--rounds 5``, against ``git archive 814e08f``, load average 9-11
+from other jobs on the 2 cores): ms of CPU per job facility-round, this / against, paper
+10.43 / 11.27 (0.93, commit 3ae0b68, best of 2) and 10.94 / 9.98 (1.10, commit 3960d27,
+one repeat); credible 38.12 / 37.97 (1.00) and 37.82 / 37.65 (1.00): no change beyond the
+machine's noise at this size; replies identical (3960d27). The accounting workload: 96,700
+dp-accounting curves against, 4,800 this (cold disk), 0 (a second worker). See
+``docs/performance.md``, "A facility's round".
 """
 
 from __future__ import annotations
@@ -52,10 +60,11 @@ COMPONENTS: dict[str, tuple[tuple[str, str], ...]] = {
     "accounting": (("privacy/accounting.py", "account"),),
     "round evaluation": (("clients/facility.py", "evaluate_model"),),
     "on-policy day (simulate + label)": (("clients/onpolicy.py", "_day_data"),),
-    "window ops (of/with_day/last)": (
+    "window ops (of/with_day/last/advance)": (
         ("clients/onpolicy.py", "of"),
         ("clients/onpolicy.py", "with_day"),
         ("clients/onpolicy.py", "last"),
+        ("clients/onpolicy.py", "advance"),
     ),
     "planning examples": (("clients/algorithms.py", "_planning_examples"),),
     "store save/load arrays": (
