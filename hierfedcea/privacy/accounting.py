@@ -63,7 +63,7 @@ from dp_accounting.rdp import rdp_privacy_accountant as rdp_lib
 from hierfedcea.errors import ConfigError
 from hierfedcea.privacy.config import ACCOUNTANTS
 from hierfedcea.privacy.ledger import PrivacyLedger, Segments, check_segments
-from hierfedcea.privacy.rdp_steps import RDP_ORDERS, rdp_step
+from hierfedcea.privacy.rdp_steps import RDP_ORDERS, rdp_of, rdp_step
 
 __all__ = [
     "JOINT",
@@ -106,35 +106,6 @@ def dp_event(noise_multiplier: float, segments: Iterable[tuple[float, int]]) -> 
 
 # ---------------------------------------------------------------------------- cached cores
 _rdp_step = rdp_step  # per (q, z), in the process and on the node's disk
-
-
-@lru_cache(maxsize=8192)
-def _rdp_closed(z: float, segments: Segments) -> np.ndarray:
-    """RDP of ``segments`` at multiplier z, summed left to right from zero.
-
-    Keyed by a ledger's closed segments (all but its last, which grows every round), so a
-    new round costs one addition; the sum is the same left fold whether cached or not.
-    """
-    if not segments:
-        return np.zeros(len(RDP_ORDERS))
-    if len(segments) > 256:  # no deep recursion: the same fold, uncached
-        rdp = np.zeros(len(RDP_ORDERS))
-        for q, steps in segments:
-            rdp = rdp + steps * _rdp_step(q, z)
-        return rdp
-    q, steps = segments[-1]
-    vec: np.ndarray = _rdp_closed(z, segments[:-1]) + steps * _rdp_step(q, z)
-    vec.setflags(write=False)
-    return vec
-
-
-def _rdp(z: float, segments: Segments) -> np.ndarray:
-    """RDP of ``segments`` at multiplier z (``sum(steps * step_rdp)`` from zero, in order)."""
-    if not segments:
-        return np.zeros(len(RDP_ORDERS))
-    q, steps = segments[-1]
-    total: np.ndarray = _rdp_closed(z, segments[:-1]) + steps * _rdp_step(q, z)
-    return total
 
 
 @lru_cache(maxsize=64)
@@ -183,7 +154,7 @@ def _epsilon(z: float, segments: Segments, delta: float, accountant: str) -> flo
     if z == 0.0:
         return math.inf
     if accountant == "rdp":
-        return float(rdp_lib.compute_epsilon(RDP_ORDERS, _rdp(z, segments), delta)[0])
+        return float(rdp_lib.compute_epsilon(RDP_ORDERS, rdp_of(z, segments), delta)[0])
     if all(q == 1.0 for q, _ in segments):
         total = sum(steps for _, steps in segments)
         return float(dp_accounting.get_epsilon_gaussian(z / math.sqrt(total), delta))

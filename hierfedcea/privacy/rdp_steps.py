@@ -12,7 +12,8 @@ node's cache directory (:func:`hierfedcea.caches.node_cache_dir`; ``$HIERFEDCEA_
 if set), keyed by the exact bits
 of ``q`` and ``z``, the orders and dp-accounting's version: the stored curve is the one
 dp-accounting computed, bit for bit (``.npz`` round-trips float64 exactly), so every
-epsilon stays dp-accounting's figure.
+epsilon stays dp-accounting's figure.  :func:`rdp_of` sums a ledger's segments, caching
+the sum over its closed segments (all but the last, which grows every round).
 """
 
 from __future__ import annotations
@@ -27,8 +28,9 @@ import numpy as np
 from dp_accounting.rdp import rdp_privacy_accountant as rdp_lib
 
 from hierfedcea.caches import disk_arrays, node_cache_dir
+from hierfedcea.privacy.ledger import Segments
 
-__all__ = ["RDP_ORDERS", "compute_rdp_step", "rdp_cache_dir", "rdp_step"]
+__all__ = ["RDP_ORDERS", "compute_rdp_step", "rdp_cache_dir", "rdp_of", "rdp_step"]
 
 #: RDP orders: dp-accounting's defaults from 1.5 up. Its series for the fractional orders
 #: 1.1-1.4 does not converge at small noise multipliers (it then drops them itself, logging a
@@ -84,3 +86,36 @@ def rdp_step(q: float, z: float) -> np.ndarray:
         vec = compute_rdp_step(q, z)
     vec.setflags(write=False)
     return vec
+
+
+@lru_cache(maxsize=8192)
+def _rdp_closed(z: float, segments: Segments) -> np.ndarray:
+    """RDP of ``segments`` at multiplier z, summed left to right from zero.
+
+    Keyed by a ledger's closed segments (all but its last, which grows every round), so a
+    new round costs one addition; the sum is the same left fold whether cached or not.
+    """
+    if not segments:
+        return np.zeros(len(RDP_ORDERS))
+    if len(segments) > 256:  # no deep recursion: the same fold, uncached
+        rdp = np.zeros(len(RDP_ORDERS))
+        for q, steps in segments:
+            rdp = rdp + steps * rdp_step(q, z)
+        return rdp
+    q, steps = segments[-1]
+    vec: np.ndarray = _rdp_closed(z, segments[:-1]) + steps * rdp_step(q, z)
+    vec.setflags(write=False)
+    return vec
+
+
+def rdp_of(z: float, segments: Segments) -> np.ndarray:
+    """RDP at :data:`RDP_ORDERS` of ``segments`` of ``(q, steps)`` at multiplier z.
+
+    ``sum(steps * rdp_step(q, z))`` from zero in the segments' order: the sum dp-accounting's
+    accountant forms for the composed event, to the bit.
+    """
+    if not segments:
+        return np.zeros(len(RDP_ORDERS))
+    q, steps = segments[-1]
+    total: np.ndarray = _rdp_closed(z, segments[:-1]) + steps * rdp_step(q, z)
+    return total

@@ -22,7 +22,7 @@ def _fresh(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     """Each test: its own disk cache, empty process caches."""
     monkeypatch.setenv("HIERFEDCEA_CACHE_DIR", str(tmp_path / "cache"))
     rdp_steps.rdp_step.cache_clear()
-    accounting._rdp_closed.cache_clear()
+    rdp_steps._rdp_closed.cache_clear()
     accounting._epsilon.cache_clear()
 
 
@@ -93,7 +93,7 @@ def test_closed_segments_are_never_shared_between_multipliers() -> None:
     segments = [(0.0064, 10), (0.0065, 5)]
     for z in (1.0, 1.2, 1.0):
         assert epsilon(z, segments, delta=DELTA) == _dp_accounting(z, segments)
-    assert accounting._rdp_closed.cache_info().currsize >= 2
+    assert rdp_steps._rdp_closed.cache_info().currsize >= 2
 
 
 def test_long_ledgers_are_summed_in_the_same_order() -> None:
