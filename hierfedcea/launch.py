@@ -39,11 +39,14 @@ from hierfedcea.errors import ConfigError, HierFedCEAError
 from hierfedcea.flwr_cli import check_flwr_run, list_runs, run_failures, wait_finished
 from hierfedcea.processes import (
     TAG_VARIABLE,
+    Stopped,
     command_of,
     descendants,
     end_processes,
     end_tagged,
     new_tag,
+    signals_deferred,
+    signals_raise,
     tagged_processes,
 )
 
@@ -172,6 +175,15 @@ class LocalSuperLink:
             stderr=subprocess.DEVNULL,
             start_new_session=True,  # its own process group: stop() ends it and its children
         )
+        try:
+            self._wait_healthy()
+        except BaseException:  # unhealthy, or a stop signal while waiting: __exit__ won't run
+            self.stop()
+            raise
+        return self
+
+    def _wait_healthy(self) -> None:
+        assert self.process is not None
         deadline = time.monotonic() + _STARTUP_TIMEOUT_S
         while time.monotonic() < deadline:
             if self.process.poll() is not None:
@@ -180,9 +192,8 @@ class LocalSuperLink:
                     f"see {self.log_file}"
                 )
             if self._healthy():
-                return self
+                return
             time.sleep(0.1)
-        self.stop()
         raise HierFedCEAError(f"flower-superlink did not become healthy in {_STARTUP_TIMEOUT_S} s")
 
     def stop(self) -> None:
@@ -192,8 +203,13 @@ class LocalSuperLink:
         SuperExec and the simulation; Ray's agents may have left it, so whatever carries
         this launch's tag is ended too (:func:`hierfedcea.processes.end_tagged`).  The
         processes that run the app go first, with 1 s of grace: a stop is a stop, not the
-        end of the run (resume it with ``resume=true``).
+        end of the run (resume it with ``resume=true``).  A stop signal arriving meanwhile
+        is held back until everything is ended (:func:`hierfedcea.processes.signals_deferred`).
         """
+        with signals_deferred():
+            self._stop()
+
+    def _stop(self) -> None:
         if self.process is not None and self.process.poll() is None:
             pgid = self.process.pid
             # first what runs the app: given SIGTERM, a simulation waits for its ServerApp
@@ -335,7 +351,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     one, before anything starts).  Then a simulation SuperLink is started on free loopback
     ports under a temporary ``FLWR_HOME`` (or ``$HIERFEDCEA_FLWR_HOME``), ``command`` runs
     with the environment that makes ``flwr`` use it (and never install dependencies at run
-    time), and everything is stopped — on SIGINT / SIGTERM too.  Returns the command's exit
+    time), and everything is stopped — on SIGINT / SIGTERM / SIGHUP too.  Returns the command's exit
     code, or 1 if it was 0 but a run on the SuperLink did not complete.
     """
     import tempfile
@@ -354,7 +370,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     home_env = os.environ.get("HIERFEDCEA_FLWR_HOME")
     with contextlib.ExitStack() as stack:
-        stack.enter_context(_signals_raise())
+        stack.enter_context(signals_raise())
         home = (
             Path(home_env)
             if home_env
@@ -372,35 +388,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         except HierFedCEAError as err:  # e.g. the SuperLink died with the run
             print(f"hierfedcea.launch: cannot read the run's status: {err}", file=sys.stderr)
             return 1
-        except _Stopped as stop:  # leaving the with block stops everything we started
+        except Stopped as stop:  # leaving the with block stops everything we started
             print(f"hierfedcea.launch: stopped by signal {stop.signum}", file=sys.stderr)
-            return 128 + stop.signum
+            return stop.exit_code
         for line in failures:
             print(f"hierfedcea.launch: {line}", file=sys.stderr)
         return 1 if failures else 0
-
-
-class _Stopped(BaseException):
-    """SIGINT / SIGTERM arrived: unwind, stopping everything on the way."""
-
-    def __init__(self, signum: int) -> None:
-        super().__init__(signum)
-        self.signum = signum
-
-
-@contextlib.contextmanager
-def _signals_raise() -> Iterator[None]:
-    """While inside, SIGINT and SIGTERM raise :class:`_Stopped` (so ``with`` blocks clean up)."""
-
-    def handler(signum: int, frame: object) -> None:
-        raise _Stopped(signum)
-
-    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
 
 
 def _relayed(

@@ -8,6 +8,11 @@ inherit it, whatever group or session they move to.  :func:`end_tagged` finds th
 whose *initial* environment (``/proc/<pid>/environ``) carries the tag — only processes of
 this user can be read, and only those with this launch's tag match, so nothing of anyone
 else's is touched — and ends them: SIGTERM, a grace period, then SIGKILL.
+
+A command that starts such processes stops them on a signal too: inside
+:func:`signals_raise`, SIGINT, SIGTERM and SIGHUP raise :class:`Stopped` (once: later signals
+are ignored while it unwinds), so its ``with`` blocks and ``finally`` clauses end what they
+started; :func:`signals_deferred` holds a signal back while a stop is under way.
 """
 
 from __future__ import annotations
@@ -15,18 +20,23 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
+import threading
 import time
 import uuid
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 __all__ = [
+    "STOP_SIGNALS",
     "TAG_VARIABLE",
+    "Stopped",
     "command_of",
     "descendants",
     "end_processes",
     "end_tagged",
     "new_tag",
+    "signals_deferred",
+    "signals_raise",
     "tagged_processes",
 ]
 
@@ -131,3 +141,82 @@ def end_tagged(tag: str, grace: float = 5.0) -> list[int]:
     pids = list(dict.fromkeys([*tagged, *descendants(tagged)]))
     end_processes(pids, grace)
     return pids
+
+
+#: The signals that stop a command (:func:`signals_raise`).
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+class Stopped(BaseException):
+    """A stop signal arrived (:func:`signals_raise`): unwind, ending what was started.
+
+    A ``BaseException``, so that ``except Exception`` clauses let it through.
+    """
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+    @property
+    def exit_code(self) -> int:
+        """``128 + signum``, the shell's code for a process ended by the signal."""
+        return 128 + self.signum
+
+
+class _SignalState:
+    """The stop handler's state: raised already, deferred, a signal held back."""
+
+    def __init__(self) -> None:
+        self.raised = False
+        self.deferred = 0
+        self.pending: int | None = None
+
+    def handler(self, signum: int, frame: object) -> None:
+        if self.raised:  # already unwinding: a second signal must not cut the stop short
+            return
+        if self.deferred:
+            self.pending = signum
+            return
+        self.raised = True
+        raise Stopped(signum)
+
+
+_STATE = _SignalState()
+
+
+@contextlib.contextmanager
+def signals_raise() -> Iterator[None]:
+    """While inside, the first of :data:`STOP_SIGNALS` raises :class:`Stopped`.
+
+    Later signals are ignored (the stop is under way).  Outside the main thread (where Python
+    cannot install handlers) this does nothing.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    _STATE.raised, _STATE.deferred, _STATE.pending = False, 0, None
+    old = {s: signal.signal(s, _STATE.handler) for s in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+@contextlib.contextmanager
+def signals_deferred() -> Iterator[None]:
+    """Inside :func:`signals_raise`, hold a stop signal back until the block is left.
+
+    For the stop itself (e.g. :meth:`hierfedcea.launch.LocalSuperLink.stop`): interrupted
+    half-way, it would leave processes running.  A signal that arrived inside raises
+    :class:`Stopped` on leaving (unless a stop is under way already).
+    """
+    _STATE.deferred += 1
+    try:
+        yield
+    finally:
+        _STATE.deferred -= 1
+        signum, _STATE.pending = _STATE.pending, None
+        if signum is not None and not _STATE.deferred and not _STATE.raised:
+            _STATE.raised = True
+            raise Stopped(signum)

@@ -41,6 +41,7 @@ from hierfedcea.experiments.spec import (
     plan_jobs,
     spec_from_mapping,
 )
+from hierfedcea.processes import Stopped
 
 __all__ = ["ExperimentsConfig", "load_plan", "main"]
 
@@ -178,7 +179,15 @@ def main() -> None:
         raw = OmegaConf.to_container(dcfg, resolve=True)
         if not isinstance(raw, dict):
             raise ConfigError(f"expected a mapping config. Found {type(raw).__name__}")
-        record = run({str(k): v for k, v in raw.items() if k != "hydra"})
+        try:
+            record = run({str(k): v for k, v in raw.items() if k != "hydra"})
+        except Stopped as stop:  # everything it started is ended, the manifest written
+            print(
+                f"hierfedcea-experiments: stopped by signal {stop.signum}; "
+                "run again (resume=true) to finish the interrupted jobs",
+                file=sys.stderr,
+            )
+            raise SystemExit(stop.exit_code) from None
         print(json.dumps(record), flush=True)
         if record["failures"]:
             for line in record["failures"]:

@@ -298,7 +298,7 @@ class _Inline:
         future.set_result(fn(*args))
         return future
 
-    def shutdown(self) -> None:
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
         """Nothing to stop."""
 
 
@@ -418,8 +418,13 @@ def run_pooled(cfg: RunConfig, *, output_dir: Path, workers: int = 1, echo: bool
                     f"{time.perf_counter() - t_start:.0f} s since start)",
                     flush=True,
                 )
-    finally:
+    except Exception:
         pool.shutdown()
+        raise
+    except BaseException:  # a stop (hierfedcea.processes.Stopped): the caller ends the workers
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
     summary["wall_seconds"] = time.perf_counter() - t_start
     atomic_write_json(output_dir / "run.json", summary)
     return output_dir

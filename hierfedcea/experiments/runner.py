@@ -11,6 +11,12 @@ job's overrides, directory and status, each run's jobs and wall time, and each e
 rows.  With ``resume`` a job whose configuration is unchanged and whose ``final.json`` exists
 and is complete (no failure, no final-evaluation reply missing) is not run again, so an
 interrupted reproduction continues where it stopped.
+
+A stop signal (SIGINT, SIGTERM, SIGHUP) ends everything the runner started — the current
+``flwr run``'s whole tree (:meth:`hierfedcea.launch.LocalSuperLink.stop`: the ServerApp at
+once, then the SuperLink, Ray and whatever carries the launch's tag) and the pooled
+baselines' worker processes — records the jobs and runs in flight as interrupted (``resume``
+runs them again) and raises :class:`hierfedcea.processes.Stopped`.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import os
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -30,6 +37,7 @@ from hierfedcea.errors import ConfigError, HierFedCEAError
 from hierfedcea.experiments.pooled import run_pooled
 from hierfedcea.experiments.run import run_federated
 from hierfedcea.experiments.spec import JobSpec, Plan
+from hierfedcea.processes import Stopped, command_of, descendants, end_processes, signals_raise
 from hierfedcea.progress import format_seconds
 from hierfedcea.results import atomic_write_json
 
@@ -233,6 +241,7 @@ class _Manifest:
     ):
         self.output_dir = output_dir
         self.lock = threading.RLock()
+        self.closed = False  # after a stop: what threads still report is not recorded
         self.data: dict[str, Any] = {
             "profile": profile,
             "started_at": time.time(),
@@ -249,6 +258,10 @@ class _Manifest:
             "jobs": {},
             "runs": dict(previous.get("runs", {})),
         }
+        for name, info in self.data["runs"].items():
+            if info.get("status") == "running":  # its runner died without recording it
+                lost = "interrupted: the runner ended without recording it"
+                self.data["runs"][name] = info | {"status": "interrupted", "error": lost}
         old_jobs = previous.get("jobs", {})
         for job in plan.jobs:
             entry = old_jobs.get(job.name)
@@ -271,14 +284,52 @@ class _Manifest:
         start = len(self.data["runs"])
         return [f"{kind}-{start + i:02d}" for i, kind in enumerate(kinds)]
 
+    def begin(
+        self, name: str, jobs: Sequence[JobSpec], directory: Path, info: dict[str, Any]
+    ) -> None:
+        """``jobs`` are running in run ``name`` (recorded at once: its name is taken)."""
+        with self.lock:
+            for job in jobs:
+                self.data["jobs"][job.name].update(
+                    {
+                        "status": "running",
+                        "dir": str(
+                            _job_dir(directory, job.name, len(jobs)).relative_to(self.output_dir)
+                        ),
+                        "run": name,
+                        "reused": False,
+                    }
+                )
+            self.data["runs"][name] = dict(info)  # a copy: the caller goes on filling info
+            self.write()
+
     def record_run(self, name: str, info: dict[str, Any]) -> None:
         with self.lock:
+            if self.closed:
+                return
             self.data["runs"][name] = info
             self.write()
+
+    def interrupt(self, signum: int) -> None:
+        """Record the jobs and runs in flight as interrupted, write, and record no more."""
+        why = f"interrupted: stopped by signal {signum}"
+        with self.lock:
+            for entry in self.data["jobs"].values():
+                if entry["status"] == "running":
+                    entry["status"] = why
+            for info in self.data["runs"].values():
+                if info.get("status") == "running":
+                    info["status"], info["error"] = "interrupted", why
+                    info["wall_seconds"] = time.time() - float(info["started_at"])
+            self.data["interrupted"] = {"signal": signum, "at": time.time()}
+            self.write()
+            self.closed = True
 
     def record_job(self, job: JobSpec, run: str, directory: Path) -> str:
         status = _job_status(directory)
         with self.lock:
+            if self.closed:
+                return status
             self.data["jobs"][job.name].update(
                 {
                     "status": status,
@@ -291,6 +342,8 @@ class _Manifest:
 
     def write(self) -> None:
         with self.lock:
+            if self.closed:
+                return
             self.data["ended_at"] = time.time()
             atomic_write_json(self.output_dir / MANIFEST, self.data)
 
@@ -335,8 +388,10 @@ def _run_group(
         "jobs": [j.name for j in group],
         "num_facilities": k,
         "started_at": time.time(),
+        "status": "running",
         "error": None,
     }
+    manifest.begin(name, group, root, info)
     t0 = time.perf_counter()
     try:
         if options.engine == "inprocess":
@@ -352,6 +407,7 @@ def _run_group(
     except HierFedCEAError as err:
         info["error"] = str(err)
     info["wall_seconds"] = time.perf_counter() - t0
+    info["status"] = "finished"
     run_json = root / "run.json"
     if run_json.exists():
         info["engine_seconds"] = json.loads(run_json.read_text())["wall_seconds"]
@@ -372,7 +428,8 @@ def _run_pooled_jobs(
     root = manifest.output_dir / "runs" / name
     say(f"[{name}] pooled baselines: {len(pooled)} jobs, {options.pooled_workers} workers")
     info: dict[str, Any] = {"kind": "pooled", "jobs": [j.name for j in pooled], "error": None}
-    info["started_at"] = time.time()
+    info["started_at"], info["status"] = time.time(), "running"
+    manifest.begin(name, pooled, root, info)
     t0 = time.perf_counter()
     entries = [{"name": j.name, **dict(j.overrides)} for j in pooled]
     cfg = with_overrides(RunConfig(), {"strategy": "centralized", "jobs": json.dumps(entries)})
@@ -380,7 +437,10 @@ def _run_pooled_jobs(
         run_pooled(cfg, output_dir=root, workers=options.pooled_workers, echo=options.echo)
     except Exception as err:  # recorded in the manifest and reported by execute()
         info["error"] = f"{type(err).__name__}: {err}"
+    if manifest.closed:  # stopped: its workers were ended under it
+        return None
     info["wall_seconds"] = time.perf_counter() - t0
+    info["status"] = "finished"
     for job in pooled:
         manifest.record_job(job, name, _job_dir(root, job.name, len(pooled)))
     manifest.record_run(name, info)
@@ -410,6 +470,9 @@ def execute(
     HierFedCEAError
         If a ``flwr run`` or the pooled run fails (recorded in the manifest first); jobs that
         failed inside a run are recorded as failed and do not stop the others.
+    Stopped
+        On SIGINT, SIGTERM or SIGHUP, after every process the runner started is ended and the
+        jobs in flight are recorded as interrupted (see the module docstring).
     """
     options = options or RunnerOptions()
     output_dir = Path(output_dir).resolve()
@@ -419,6 +482,23 @@ def execute(
     manifest = _Manifest(output_dir, plan, profile, previous, forced)
     manifest.write()
     t_start = time.perf_counter()
+    with signals_raise():
+        try:
+            errors = _run_plan(manifest, plan, options)
+        except Stopped as stop:
+            _stop(manifest, stop.signum, options)
+            raise
+    manifest.data["wall_seconds"] = time.perf_counter() - t_start
+    manifest.write()
+    failures = [e for e in errors if e]
+    if failures:
+        raise HierFedCEAError("; ".join(failures))
+    return manifest.data
+
+
+def _run_plan(manifest: _Manifest, plan: Plan, options: RunnerOptions) -> list[str | None]:
+    """Run the pending jobs of ``plan`` (the pooled ones in the background); their errors."""
+    output_dir = manifest.output_dir
     federated = manifest.pending([j for j in plan.jobs if j.kind == "federated"])
     pooled = manifest.pending([j for j in plan.jobs if j.kind == "pooled"])
     groups = group_jobs(federated, options.max_jobs_per_run, options.max_datasets_per_run)
@@ -445,9 +525,23 @@ def execute(
         errors.append(_run_group(manifest, name, group, options))
     if background is not None:
         background.join()
-    manifest.data["wall_seconds"] = time.perf_counter() - t_start
-    manifest.write()
-    failures = [e for e in errors if e]
-    if failures:
-        raise HierFedCEAError("; ".join(failures))
-    return manifest.data
+    return errors
+
+
+def _stop(manifest: _Manifest, signum: int, options: RunnerOptions) -> None:
+    """After a stop signal: record what was in flight, end every process still running.
+
+    The current ``flwr run``'s tree is already ended (leaving ``run_federated``'s ``with``
+    block stops its SuperLink); what is left are the pooled baselines' workers (children of
+    this process), listed with their own children before any is ended.  Multiprocessing's
+    resource tracker is left alone: it ends when this process does (its pipe closes), and
+    ended before, it would be started again to unregister the pool's semaphores.
+    """
+    manifest.interrupt(signum)
+    left = [
+        pid
+        for pid in descendants([os.getpid()])
+        if not any("multiprocessing.resource_tracker" in part for part in command_of(pid))
+    ]
+    end_processes(left, grace=1.0)
+    _say(options)(f"stopped by signal {signum}; the manifest records the interrupted jobs")
