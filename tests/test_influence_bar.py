@@ -54,7 +54,7 @@ def _global_norm(directory) -> float:
     )
 
 
-def test_one_boosted_facility_and_thirty_percent_garbage_are_bounded(tmp_path):
+def test_one_boosted_facility_and_thirty_percent_garbage_are_bounded(tmp_path, no_run_figures):
     cfg = with_overrides(
         RunConfig(),
         {

@@ -93,7 +93,7 @@ def _privacy(metrics: dict) -> dict:
     return {k: v for k, v in metrics.items() if k.startswith("privacy.")}
 
 
-def test_a_killed_run_resumes_exactly_and_epsilon_never_resets(tmp_path):
+def test_a_killed_run_resumes_exactly_and_epsilon_never_resets(tmp_path, no_run_figures):
     straight = with_overrides(RunConfig(), {**SMALL, "output-dir": str(tmp_path / "a")})
     _run(straight)
     killed = with_overrides(RunConfig(), {**SMALL, "output-dir": str(tmp_path / "b")})

@@ -81,7 +81,7 @@ def _job_dirs(tmp_path) -> list:  # type: ignore[no-untyped-def]
 
 
 @pytest.mark.slow
-def test_bundled_run_equals_one_message_per_job(tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_bundled_run_equals_one_message_per_job(tmp_path, no_run_figures) -> None:  # type: ignore[no-untyped-def]
     plain = _run(tmp_path / "plain", bundle=False)
     bundled_grid = _run(tmp_path / "bundled", bundle=True)
 

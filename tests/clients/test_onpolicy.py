@@ -75,7 +75,9 @@ def test_the_window_holds_the_days_the_deployed_models_ran_relabelled(tmp_path) 
 
 
 @pytest.mark.slow
-def test_credible_rounds_train_on_the_window_and_the_ledger_counts_each_rounds_rate(tmp_path):
+def test_credible_rounds_train_on_the_window_and_the_ledger_counts_each_rounds_rate(
+    tmp_path, no_run_figures
+):
     cfg = with_overrides(
         RunConfig(), {**SMALL, "num-server-rounds": 3, "output-dir": str(tmp_path)}
     )

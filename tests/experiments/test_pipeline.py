@@ -49,7 +49,7 @@ EXPERIMENTS = {
 
 
 @pytest.mark.slow
-def test_plan_run_summarise_report(tmp_path, one_torch_thread):
+def test_plan_run_summarise_report(tmp_path, one_torch_thread, no_run_figures):
     specs = [spec_from_mapping(n, d, "tiny", COMMON) for n, d in EXPERIMENTS.items()]
     plan = plan_jobs(specs)
     # Table II's fedavg and hierfedcea are also communication's jobs and Byzantine's clean runs
@@ -148,7 +148,7 @@ CLIP = {"privacy.mode": "clip-only"}  # the clip-only control (conf/experiments.
 
 
 @pytest.mark.slow
-def test_two_protocols_and_clip_only_end_to_end(tmp_path, one_torch_thread):
+def test_two_protocols_and_clip_only_end_to_end(tmp_path, one_torch_thread, no_run_figures):
     common = {
         **COMMON,
         "overrides": {**COMMON["overrides"], "num-facilities": 3},

@@ -43,12 +43,15 @@ ROOT = Path(__file__).resolve().parents[2]
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(1800)]
 
 ROUNDS = 30
+#: Two facilities, one per Ray worker (client-resources-num-cpus=1 on 2 cores): every launch
+#: prepares them in one parallel step; what is checked needs no more.
+FACILITIES = 2
 SMALL = {
-    "num-facilities": 3,
+    "num-facilities": FACILITIES,
     # rounds after the first take ~0.1-0.3 s, and a simulation outlives its killed SuperLink
     # by a few seconds: enough rounds that the kill still lands mid-way
     "num-server-rounds": ROUNDS,
-    "fleet.data-days": 1.0,
+    "fleet.data-days": 0.5,
     "eval.round-hours": 1.0,
     "eval.final-days": 0.1,
     "privacy.reproducible-noise": True,
@@ -98,7 +101,7 @@ def _launch(cfg: RunConfig, tmp_path: Path, name: str) -> subprocess.Popen[bytes
     overrides = toml_overrides(to_run_config(cfg), tmp_path / f"{name}.toml")
     command = [
         sys.executable, "-m", "hierfedcea.launch", "flwr", "run", str(ROOT), "--stream",
-        "--federation-config", "num-supernodes=3 client-resources-num-cpus=1",
+        "--federation-config", f"num-supernodes={FACILITIES} client-resources-num-cpus=1",
         "--run-config", str(overrides),
     ]  # fmt: skip
     log = (tmp_path / f"{name}.log").open("wb")
@@ -146,7 +149,7 @@ def test_a_killed_flwr_run_resumes_from_its_checkpoint(tmp_path):
     # 4. and 5.
     with LocalSuperLink(tmp_path / "home") as link:
         refused = flwr_run(
-            ROOT, superlink=link, run_config=to_run_config(cfg), num_supernodes=3,
+            ROOT, superlink=link, run_config=to_run_config(cfg), num_supernodes=FACILITIES,
             log_path=tmp_path / "run-4.log", echo=False,
         )  # fmt: skip
         assert refused != 0, "a ServerApp that raised must not exit 0"
@@ -155,7 +158,7 @@ def test_a_killed_flwr_run_resumes_from_its_checkpoint(tmp_path):
             ROOT,
             superlink=link,
             run_config=to_run_config(resuming),
-            num_supernodes=3,
+            num_supernodes=FACILITIES,
             log_path=tmp_path / "run-5.log",
             echo=False,
         )
@@ -169,7 +172,7 @@ def test_a_killed_flwr_run_resumes_from_its_checkpoint(tmp_path):
     assert not tagged_processes(link.tag)
 
     reference = with_overrides(cfg, {"output-dir": str(tmp_path / "reference")})
-    grid = InProcessGrid(client_app, 3, run_config=to_run_config(reference))
+    grid = InProcessGrid(client_app, FACILITIES, run_config=to_run_config(reference))
     run_jobs(grid, reference, echo=False)
 
     got, want = read_rounds(out), read_rounds(tmp_path / "reference")
