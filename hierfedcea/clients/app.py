@@ -23,7 +23,7 @@ from hierfedcea.clients.protocol import FACILITY_RECORD, facility_record
 from hierfedcea.errors import ConfigError
 from hierfedcea.logs import configure_app_logging
 from hierfedcea.methods import method_spec
-from hierfedcea.sim import default_policy
+from hierfedcea.sim import default_policy, make_dataset
 
 __all__ = ["CLIENT_ALGORITHMS", "app", "facility_index", "job_config", "prepare_facility"]
 
@@ -50,20 +50,31 @@ def facility_index(context: Context) -> int:
 def prepare_facility(
     run_config: dict[str, bool | int | float | str], index: int, num_jobs: int
 ) -> None:
-    """Build facility ``index``'s data and privacy plan for every job; warm the simulator.
+    """Build facility ``index``'s data and privacy plan for every job; warm the compiled code.
 
     Data go to the machine's disk cache; the plan (noise calibration) and the loaded kernel
-    are memoised in this worker process.
+    are memoised in this worker process; the simulator's kernel and, for jobs with tuned
+    labels (on-policy days are labelled every round), the labels' root finder are loaded.
     """
+    tuned = None  # a job whose labels the on-policy days need the root finder for
     for job in range(num_jobs):
         job_cfg = job_config(run_config, job)
         facility_data(job_cfg, index)
         algorithm = CLIENT_ALGORITHMS[method_spec(job_cfg.strategy.name).client]
         prepare_plan(job_cfg, index, algorithm.private_steps(job_cfg))
+        if tuned is None and job_cfg.testbed.labels != "simc":
+            tuned = job_cfg
     cfg = job_config(run_config, 0)
     evaluate_policy(
         cfg, index, default_policy(facility_of(cfg, index)), days=0.01, start_day=0, final=False
     )
+    if tuned is not None:  # loads (or compiles, once per machine) the labels' root finder
+        make_dataset(
+            facility_of(tuned, index),
+            days=0.01,
+            labels=tuned.testbed.labels,
+            features=tuned.testbed.features,
+        )
 
 
 def _call(msg: Message, context: Context) -> tuple[Call, TieredClient]:

@@ -26,3 +26,25 @@ def test_prepare_builds_the_data_of_every_job(
     facility._data.cache_clear()
     facility.facility_data(cfg, 2)  # served from disk: no new file, same key
     assert len(list(datacache.data_cache_dir().glob("*.npz"))) == 1
+
+
+def test_prepare_loads_the_label_solver_for_tuned_labels(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """Credible jobs label an on-policy day every round: the compiled root finder is loaded
+    in the preparation phase, not in round 1 (paper jobs' SIMC labels never need it)."""
+    from hierfedcea.sim import labels
+
+    monkeypatch.setenv("HIERFEDCEA_DATA_CACHE", str(tmp_path))
+    base = {"num-facilities": 3, "fleet.data-days": 0.5}
+    labels._solver.cache_clear()
+    prepare_facility(to_run_config(with_overrides(RunConfig(), base)), 1, 1)
+    assert labels._solver.cache_info().currsize == 0
+    credible = with_overrides(RunConfig(), {**base, "protocol": "credible"})
+    assert credible.testbed.labels != "simc"
+    prepare_facility(to_run_config(credible), 1, 1)  # builds the data: labels them
+    facility._data.cache_clear()
+    labels._solver.cache_clear()
+    prepare_facility(to_run_config(credible), 1, 1)  # the data come from the disk cache
+    assert labels._solver.cache_info().currsize == 1
+    assert labels._solver().signatures  # compiled or loaded, ready for round 1
