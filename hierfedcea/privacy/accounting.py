@@ -63,7 +63,7 @@ from dp_accounting.rdp import rdp_privacy_accountant as rdp_lib
 from hierfedcea.errors import ConfigError
 from hierfedcea.privacy.config import ACCOUNTANTS
 from hierfedcea.privacy.ledger import PrivacyLedger, Segments, check_segments
-from hierfedcea.privacy.rdp_steps import RDP_ORDERS, rdp_of, rdp_step
+from hierfedcea.privacy.rdp_steps import RDP_ORDERS, dp_event, rdp_of, rdp_step
 
 __all__ = [
     "JOINT",
@@ -93,21 +93,7 @@ def round_sampling_rate(rate: float, grid: float) -> float:
     return min(1.0, (1.0 + grid) ** k)
 
 
-def dp_event(noise_multiplier: float, segments: Iterable[tuple[float, int]]) -> Any:
-    """The dp-accounting event of ``segments`` of ``(sampling rate, steps)`` at multiplier z."""
-    events = []
-    for q, steps in check_segments(segments):
-        step: Any = dp_accounting.GaussianDpEvent(noise_multiplier)
-        if q < 1.0:
-            step = dp_accounting.PoissonSampledDpEvent(q, step)
-        events.append(dp_accounting.SelfComposedDpEvent(step, steps))
-    return dp_accounting.ComposedDpEvent(events)
-
-
 # ---------------------------------------------------------------------------- cached cores
-_rdp_step = rdp_step  # per (q, z), in the process and on the node's disk
-
-
 @lru_cache(maxsize=64)
 def _pld_step(q: float, z: float) -> pld_lib.PrivacyLossDistribution:
     return pld_lib.from_gaussian_mechanism(
@@ -207,7 +193,7 @@ def _epsilon_composed(
         rdp = np.zeros(len(RDP_ORDERS))
         for z, segs in mechanisms:
             for q, steps in segs:
-                rdp = rdp + steps * _rdp_step(q, z)
+                rdp = rdp + steps * rdp_step(q, z)
         return float(rdp_lib.compute_epsilon(RDP_ORDERS, rdp, delta)[0])
     plds = [_pld_composed(q, z, steps) for z, segs in mechanisms for q, steps in segs]
     pld = plds[0]

@@ -19,18 +19,20 @@ the sum over its closed segments (all but the last, which grows every round).
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable
 from functools import cache, lru_cache
 from importlib import metadata
 from pathlib import Path
+from typing import Any
 
 import dp_accounting
 import numpy as np
 from dp_accounting.rdp import rdp_privacy_accountant as rdp_lib
 
 from hierfedcea.caches import disk_arrays, node_cache_dir
-from hierfedcea.privacy.ledger import Segments
+from hierfedcea.privacy.ledger import Segments, check_segments
 
-__all__ = ["RDP_ORDERS", "compute_rdp_step", "rdp_cache_dir", "rdp_of", "rdp_step"]
+__all__ = ["RDP_ORDERS", "compute_rdp_step", "dp_event", "rdp_cache_dir", "rdp_of", "rdp_step"]
 
 #: RDP orders: dp-accounting's defaults from 1.5 up. Its series for the fractional orders
 #: 1.1-1.4 does not converge at small noise multipliers (it then drops them itself, logging a
@@ -42,17 +44,24 @@ RDP_ORDERS: tuple[float, ...] = tuple(float(a) for a in rdp_lib.DEFAULT_RDP_ORDE
 _FORMAT = 1
 
 
+def dp_event(noise_multiplier: float, segments: Iterable[tuple[float, int]]) -> Any:
+    """The dp-accounting event of ``segments`` of ``(sampling rate, steps)`` at multiplier z."""
+    events = []
+    for q, steps in check_segments(segments):
+        step: Any = dp_accounting.GaussianDpEvent(noise_multiplier)
+        if q < 1.0:
+            step = dp_accounting.PoissonSampledDpEvent(q, step)
+        events.append(dp_accounting.SelfComposedDpEvent(step, steps))
+    return dp_accounting.ComposedDpEvent(events)
+
+
 def compute_rdp_step(q: float, z: float) -> np.ndarray:
     """dp-accounting's RDP at :data:`RDP_ORDERS` of one q-subsampled Gaussian step (q = 1: plain).
 
-    Exactly what its accountant adds for the step (the event
-    :func:`hierfedcea.privacy.accounting.dp_event` builds for ``((q, 1),)``).
+    Exactly what its accountant adds for the step: the event :func:`dp_event` of ``((q, 1),)``.
     """
-    step: dp_accounting.DpEvent = dp_accounting.GaussianDpEvent(z)
-    if q < 1.0:
-        step = dp_accounting.PoissonSampledDpEvent(q, step)
     acc = rdp_lib.RdpAccountant(orders=RDP_ORDERS)
-    acc.compose(dp_accounting.ComposedDpEvent([dp_accounting.SelfComposedDpEvent(step, 1)]))
+    acc.compose(dp_event(z, ((q, 1),)))
     return np.array(acc.rdp, dtype=np.float64)
 
 
