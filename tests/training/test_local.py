@@ -196,8 +196,14 @@ def test_facility_mode_clips_and_noises_the_round_update() -> None:
     result = trainer.train(X, Y, steps=5)
     after = state_arrays(model)
     for tier in ("global", "cluster"):
-        delta = np.concatenate([(after[n] - start[n]).ravel() for n in PAPER_TIER_MAP.names(tier)])
-        assert np.linalg.norm(delta) <= 1e-3 * (1 + 1e-5)
+        names = PAPER_TIER_MAP.names(tier)
+        now = np.concatenate([after[n].ravel() for n in names])
+        delta = now.astype(np.float64) - np.concatenate([start[n].ravel() for n in names])
+        # the clipped update is exact; storing start + update in float32 rounds each
+        # parameter by at most one ulp of its new value (the batches are secret, so the
+        # slack must hold for any draw, not for one seed)
+        rounding = np.linalg.norm(np.spacing(np.abs(now)).astype(np.float64))
+        assert np.linalg.norm(delta) <= 1e-3 * (1 + 1e-6) + rounding
         assert result.update_norms[tier] > 1e-3
     assert not np.array_equal(after["out_d.bias"], start["out_d.bias"])  # local trained, kept
     assert result.ledger is not None
