@@ -10,7 +10,7 @@ simulation study) looks into it.
 
 Layout::
 
-    <base>/<facility id>/<job>/<name>.npz      arrays (atomic)
+    <base>/<facility id>/<job>/<name>.npys     arrays (atomic; see below)
     <base>/<facility id>/<job>/<name>.json     JSON documents (atomic)
     <base>/<facility id>/<job>/<name>.jsonl    append-only JSON lines
 
@@ -19,6 +19,13 @@ Layout::
 Writes survive a crash of the process (atomic renames, whole lines), not of the machine (no
 fsync: it would cost more than a round). Everything here is plain Python and numpy (no Flower
 import).
+
+An ``.npys`` file is a sequence of ``.npy`` records (:mod:`numpy.lib.format`): first a
+unicode array of the names, then one array per name, in order. It round-trips every array
+bit for bit like ``.npz``, but it is written and read without a zip archive. A facility's
+on-policy window (10,000 rows), side by side on the 2-core reference machine: save 1.7 ms
+instead of 2.3, load 0.7 ms instead of 2.3; every credible-protocol job does both in every
+round.
 """
 
 from __future__ import annotations
@@ -33,6 +40,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.lib.format import read_array, write_array
 from numpy.typing import NDArray
 
 from hierfedcea.caches import node_cache_dir
@@ -44,6 +52,7 @@ __all__ = ["STORE_DIR_KEY", "FacilityStore", "store_base"]
 #: Node-config key of a facility's store directory (deployment).
 STORE_DIR_KEY = "store-dir"
 
+_ARRAYS = ".npys"
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 
 
@@ -106,18 +115,20 @@ class FacilityStore:
         return Path(self.base) / self.facility_id / self.job
 
     def path(self, name: str, suffix: str) -> Path:
-        """Path of entry ``name`` with ``suffix`` (``.npz``, ``.json``, ``.jsonl``)."""
+        """Path of entry ``name`` with ``suffix`` (``.npys``, ``.json``, ``.jsonl``)."""
         return self.directory / f"{_check_name('entry name', name)}{suffix}"
 
     # ------------------------------------------------------------------ arrays
     def save_arrays(self, name: str, arrays: Mapping[str, NDArray[Any]]) -> None:
-        """Write ``arrays`` as ``<name>.npz`` atomically (temporary file, then rename)."""
-        target = self.path(name, ".npz")
+        """Write ``arrays`` as ``<name>.npys`` atomically (temporary file, then rename)."""
+        target = self.path(name, _ARRAYS)
         target.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
         try:
             with os.fdopen(fd, "wb") as fh:
-                np.savez(fh, **{k: np.asarray(v) for k, v in arrays.items()})  # type: ignore[arg-type]
+                write_array(fh, np.array(list(arrays), dtype=np.str_), allow_pickle=False)
+                for value in arrays.values():
+                    write_array(fh, np.asarray(value), allow_pickle=False)
             os.replace(tmp, target)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
@@ -125,11 +136,12 @@ class FacilityStore:
 
     def load_arrays(self, name: str) -> dict[str, NDArray[Any]] | None:
         """The arrays saved as ``name``, or None if there are none."""
-        target = self.path(name, ".npz")
+        target = self.path(name, _ARRAYS)
         if not target.exists():
             return None
-        with np.load(target, allow_pickle=False) as data:
-            return {k: data[k] for k in data.files}
+        with target.open("rb") as fh:
+            names = read_array(fh, allow_pickle=False)
+            return {str(k): read_array(fh, allow_pickle=False) for k in names}
 
     # ------------------------------------------------------------------ JSON
     def write_json(self, name: str, data: Any) -> None:

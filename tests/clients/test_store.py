@@ -22,6 +22,28 @@ def test_arrays_round_trip_exactly(tmp_path: Path) -> None:
     assert not list(store.directory.glob("*.tmp"))
 
 
+def test_arrays_file_is_a_sequence_of_npy_records(tmp_path: Path) -> None:
+    """numpy itself reads the file back, record by record: names first, then each array."""
+    store = FacilityStore(tmp_path, "F03", "job0")
+    arrays = {
+        "X": np.random.default_rng(0).normal(size=(5, 7)),
+        "day": np.arange(5, dtype=np.int64),
+        "empty": np.zeros((0, 3)),
+    }
+    store.save_arrays("onpolicy", arrays)
+    with store.path("onpolicy", ".npys").open("rb") as fh:
+        names = np.load(fh, allow_pickle=False)
+        assert names.tolist() == ["X", "day", "empty"]
+        for name in names:
+            np.testing.assert_array_equal(np.load(fh, allow_pickle=False), arrays[str(name)])
+        assert fh.read() == b""
+    back = store.load_arrays("onpolicy")
+    assert back is not None
+    assert list(back) == ["X", "day", "empty"]
+    assert back["empty"].shape == (0, 3)
+    assert back["day"].dtype == np.int64
+
+
 def test_json_and_jsonl(tmp_path: Path) -> None:
     store = FacilityStore(tmp_path, "F03", "job0")
     store.write_json("state", {"rounds": 3, "x": [1.0, 2.0]})
