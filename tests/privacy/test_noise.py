@@ -68,7 +68,11 @@ def test_poisson_sample_is_independent_bernoulli(source: SecureRandom | TorchRan
         counts += mask
         sizes[k] = idx.size
         adjacent += int(np.sum(mask[1:] & mask[:-1]))
-    # each record's inclusion count ~ Binomial(draws, q): chi-square over records
+    # Every check below has false-alarm rate ALPHA for a correct sampler (the SecureRandom
+    # case is a flake rate per CI run; see tests/privacy/_stats.py).
+    # each record's inclusion count ~ Binomial(draws, q): chi-square over records (counts of
+    # different records are independent; their excess kurtosis, 0.007, moves the 1e-9 tail
+    # by a factor ~1.1)
     expected = draws * q
     chi = float(np.sum((counts - expected) ** 2 / (expected * (1 - q))))
     assert chi < stats.chi2.ppf(1 - ALPHA, df=n)
@@ -76,12 +80,27 @@ def test_poisson_sample_is_independent_bernoulli(source: SecureRandom | TorchRan
     assert abs(sizes.mean() - n * q) < stats.norm.ppf(1 - ALPHA / 2) * np.sqrt(
         n * q * (1 - q) / draws
     )
-    stat = (draws - 1) * sizes.var(ddof=1) / (n * q * (1 - q))
-    assert stats.chi2.ppf(ALPHA / 2, draws - 1) < stat < stats.chi2.ppf(1 - ALPHA / 2, draws - 1)
-    # neighbours included together at rate q^2 (independence along the gaps)
+    # (draws - 1) s^2 / sigma^2 is chi2(draws - 1) only for normal data; the binomial's
+    # excess kurtosis kappa inflates Var(s^2) by c = 1 + kappa / 2 (2.8 % here, which made
+    # the plain chi-square's two-sided 1e-6 test fail at ~1.4e-6). Matching mean and
+    # variance (Satterthwaite): stat / c ~ chi2((draws - 1) / c). It still flags a batch-size
+    # variance off by 15 % (a fixed-size batch has none; correlated inclusions change it).
+    kappa = (1 - 6 * q * (1 - q)) / (n * q * (1 - q))
+    c = 1 + kappa * (draws - 1) / (2 * draws)
+    stat = (draws - 1) * sizes.var(ddof=1) / (n * q * (1 - q)) / c
+    df = (draws - 1) / c
+    assert stats.chi2.ppf(ALPHA / 2, df) < stat < stats.chi2.ppf(1 - ALPHA / 2, df)
+    # neighbours included together at rate q^2 (independence along the gaps). The pairs
+    # (i, i+1) and (i+1, i+2) share a record: Var = (n-1) q^2 (1-q^2) + 2 (n-2) (q^3 - q^4)
+    # per draw (5.8 % above the independent-pairs variance). A count of mean ~1,800 is
+    # right-skewed: at 6.1 sd its upper tail is ~2.3x the normal one (as a Poisson of that
+    # mean), ~1.3e-9 two-sided.
+    # Still caught: a neighbour-pair rate off by 15 % (gaps that never let neighbours in give
+    # 0); the old bound, twice the 1e-6 z for a variance 'at most ~4x', needed 23 %.
     pairs = draws * (n - 1)
-    z = (adjacent - pairs * q**2) / np.sqrt(pairs * q**2 * (1 - q**2))
-    assert abs(z) < stats.norm.ppf(1 - ALPHA / 2) * 2  # pairs overlap: variance at most ~4x
+    var = draws * ((n - 1) * q**2 * (1 - q**2) + 2 * (n - 2) * (q**3 - q**4))
+    z = (adjacent - pairs * q**2) / np.sqrt(var)
+    assert abs(z) < stats.norm.ppf(1 - ALPHA / 2)
 
 
 def test_poisson_edge_cases() -> None:

@@ -166,7 +166,7 @@ def test_measured_noise_std_of_a_training_step() -> None:
         noise_global=1.5,
         noise_cluster=0.7,
         local_tier="frozen",
-        reproducible_noise=True,  # a deterministic statistical test (false-alarm rate 1e-6)
+        reproducible_noise=True,  # a deterministic statistical test (false-alarm rate ALPHA)
     )
     lr, b = 0.5, 64
     trainer = LocalTrainer(model, PAPER_TIER_MAP, privacy=cfg, lr=lr, prox_mu=0.0, batch_size=b)
