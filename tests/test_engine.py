@@ -123,7 +123,15 @@ def test_a_job_whose_aggregation_always_fails_is_failed_and_the_others_finish(tm
     assert len(read_rounds(tmp_path / "bad")) == 2
 
 
-def test_replies_lost_in_transit_do_not_stall_the_round(tmp_path):
+def test_replies_lost_in_transit_do_not_stall_the_round(tmp_path, monkeypatch):
+    # A fake clock that only sleeping advances: on the real one, a 0.2-s timeout also expires
+    # when the loaded CI machine stalls the process for 0.2 s between the push and the first
+    # pull, and then the three replies that were ready count as missing too.
+    clock = [0.0]
+    monkeypatch.setattr("hierfedcea.exchange.time.monotonic", lambda: clock[0])
+    monkeypatch.setattr(
+        "hierfedcea.exchange.time.sleep", lambda s: clock.__setitem__(0, clock[0] + s)
+    )
     grid = InProcessGrid(echo_client, num_nodes=4, tamper=lambda n, r: None if n == 2 else r)
     job = make_job(tmp_path, "a", 0, FedAvg(min_available_nodes=4), rounds=2)
     MultiplexRunner(grid, [job], round_timeout=0.2, pull_interval=0.01).run()
