@@ -14,8 +14,8 @@ profiles:
   quick:
     overrides:
       coldstart.join-round: 4
-  full:   # 3 seeds; the curve is the per-round evaluation, the final evaluation is not used
-    seeds: [0, 1, 2]
+  full:   # 5 seeds (the paper's); the curve is the per-round evaluation, the final evaluation is not used
+    seeds: [0, 1, 2, 3, 4]
     overrides:
       num-facilities: 30
       num-server-rounds: 100

@@ -8,10 +8,10 @@ profiles:
   quick:
     grid:
       fleet.heterogeneity: [iid, med, full]
-  # 15 fleets x 3 seeds: its own jobs (the Full level too), so every level is evaluated alike;
+  # 15 fleets x 5 seeds: its own jobs (the Full level too), so every level is evaluated alike;
   # 30-day final evaluation and no per-round evaluation to fit the 3-hour budget.
   full:
-    seeds: [0, 1, 2]
+    seeds: [0, 1, 2, 3, 4]
     overrides:
       num-facilities: 30
       num-server-rounds: 100

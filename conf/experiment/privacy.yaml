@@ -18,8 +18,8 @@ variants:
 analysis:
   clip-variant: clip-only
 profiles:
-  full:   # 3 seeds, 30-day final evaluation, no per-round evaluation (3-hour budget)
-    seeds: [0, 1, 2]
+  full:   # 5 seeds (the paper's), 30-day final evaluation, no per-round evaluation (3-hour budget)
+    seeds: [0, 1, 2, 3, 4]
     overrides:
       num-facilities: 30
       num-server-rounds: 100
