@@ -7,4 +7,6 @@ export PYTHONHASHSEED=0
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
 .venv/bin/mypy
-.venv/bin/python -m pytest -q "$@"
+# two workers (the machine's two cores); the real-Flower integration tests share one of them,
+# one after another (their group "flwr"), while the other takes the unit tests
+.venv/bin/python -m pytest -q -n 2 --dist loadgroup "$@"

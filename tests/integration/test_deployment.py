@@ -23,7 +23,12 @@ from hierfedcea.results import read_final, read_rounds
 
 ROOT = Path(__file__).resolve().parents[2]
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(1500)]
+pytestmark = [
+    pytest.mark.integration,
+    pytest.mark.slow,
+    pytest.mark.xdist_group("flwr"),
+    pytest.mark.timeout(1500),
+]
 
 
 def _kill_after_round(dep: LocalDeployment, out: Path, node: int, stop: threading.Event) -> None:

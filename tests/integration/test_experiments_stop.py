@@ -28,7 +28,12 @@ import pytest
 from hierfedcea.experiments.runner import read_manifest
 from hierfedcea.processes import TAG_VARIABLE, tagged_processes
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(1200)]
+pytestmark = [
+    pytest.mark.integration,
+    pytest.mark.slow,
+    pytest.mark.xdist_group("flwr"),
+    pytest.mark.timeout(1200),
+]
 
 TINY = [
     "experiment=table2",

@@ -26,7 +26,12 @@ from tests.runconfig import small_config
 
 ROOT = Path(__file__).resolve().parents[2]
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(600)]
+pytestmark = [
+    pytest.mark.integration,
+    pytest.mark.slow,
+    pytest.mark.xdist_group("flwr"),
+    pytest.mark.timeout(600),
+]
 
 
 def _alive(pid: int) -> bool:

@@ -40,7 +40,12 @@ from hierfedcea.server_app import run_jobs
 
 ROOT = Path(__file__).resolve().parents[2]
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(1800)]
+pytestmark = [
+    pytest.mark.integration,
+    pytest.mark.slow,
+    pytest.mark.xdist_group("flwr"),
+    pytest.mark.timeout(1800),
+]
 
 ROUNDS = 30
 #: Two facilities, one per Ray worker (client-resources-num-cpus=1 on 2 cores): every launch

@@ -21,7 +21,12 @@ from hierfedcea.launch import LocalSuperLink, console_script
 
 ROOT = Path(__file__).resolve().parents[2]
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(900)]
+pytestmark = [
+    pytest.mark.integration,
+    pytest.mark.slow,
+    pytest.mark.xdist_group("flwr"),
+    pytest.mark.timeout(900),
+]
 
 _DISABLE = "FLWR_DISABLE_RUNTIME_DEPENDENCY_INSTALLATION"
 
