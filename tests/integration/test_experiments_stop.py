@@ -31,7 +31,6 @@ from hierfedcea.processes import TAG_VARIABLE, tagged_processes
 pytestmark = [
     pytest.mark.integration,
     pytest.mark.slow,
-    pytest.mark.xdist_group("flwr"),
     pytest.mark.timeout(1200),
 ]
 

@@ -29,7 +29,6 @@ ROOT = Path(__file__).resolve().parents[2]
 pytestmark = [
     pytest.mark.integration,
     pytest.mark.slow,
-    pytest.mark.xdist_group("flwr"),
     pytest.mark.timeout(600),
 ]
 

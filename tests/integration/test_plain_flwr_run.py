@@ -24,7 +24,6 @@ ROOT = Path(__file__).resolve().parents[2]
 pytestmark = [
     pytest.mark.integration,
     pytest.mark.slow,
-    pytest.mark.xdist_group("flwr"),
     pytest.mark.timeout(900),
 ]
 
